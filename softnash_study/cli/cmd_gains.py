@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+
+import numpy as np
 from typing import Annotated
 
 import typer
@@ -16,7 +18,8 @@ def gains(
     protocol: ProtocolArg,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON document instead of a table.")] = False,
 ) -> None:
-    """Show each mode's gains (tau, stiffness, damping, alpha(tau)), spectral radius and stability."""
+    """Show each mode's gains (tau, stiffness, damping, alpha(tau)), spectral radius and stability, and the
+    worst case beside it: the released stylus with zero device damping and the SDK's windowed velocity."""
     from softnash_study.control import compute_gains
     from softnash_study.protocol import load_protocol
 
@@ -41,6 +44,35 @@ def gains(
                       fmt(m.alpha_tau.diagonal(), 3), f"{m.spectral_radius:.6f}", f"{m.spectral_radius_with_human:.6f}",
                       ("yes, marginal alone" if m.spectral_radius > 1 - 1e-9 else "yes") if m.stable else "NO")
         Console(width=160).print(t)
+        Console(width=160).print(_release_table(g))
     for m in g.modes:
         for w in m.warnings:
             typer.echo(f"Warning: {w}", err=True)
+
+
+def _release_table(g):
+    """The worst case beside today's figure: nobody holds the handle, zero device damping, windowed velocity."""
+    from rich.table import Table
+
+    r0 = g.modes[0].release
+    t = Table(title=f"released stylus, worst case: device damping 0 (the protocol models "
+                    f"{' '.join(f'{b:g}' for b in np.unique(g.model.damping))} N s/m), velocity from the SDK's "
+                    f"{r0.window_s * 1e3:g} ms window ({r0.window_samples} samples)")
+    for col in ("mode", "K_v - k_uh alpha(tau) N s/m (x y z)", "rho as modelled", "rho released",
+                "time constant", "device damping needed N s/m", "released"):
+        t.add_column(col, justify="left" if col == "mode" else "right")
+    for m in g.modes:
+        r = m.release
+        need = "-" if not r.grows else ("none suffices" if r.damping_needed == float("inf") else f"{r.damping_needed:.3g}")
+        verdict = "GROWS" if r.grows else ("coasts (no force)" if r.spectral_radius > 1 - 1e-9 else "settles")
+        t.add_row(m.name, " ".join(f"{v:.2f}" for v in r.net_velocity_gain), f"{m.spectral_radius:.6f}",
+                  f"{r.spectral_radius:.6f}", _time_constant(r.spectral_radius, g.model.dt), need, verdict)
+    return t
+
+
+def _time_constant(rho: float, dt: float) -> str:
+    """``T / |ln rho|``: the time the released motion takes to shrink (or grow) by a factor e."""
+    rate = np.log(rho) / dt if rho > 0 else -np.inf
+    if abs(rate) < 1e-6:
+        return "-"
+    return f"{'grows' if rate > 0 else 'decays'} x e in {1 / abs(rate):.3g} s"

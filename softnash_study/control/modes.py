@@ -24,6 +24,8 @@ Stability: the fixture's homogeneous closed loop on the error state is
 ``A - B K_eff`` with ``K_eff = K - k_uh alpha_tau [0 I]`` (the feed-through of the
 velocity acts as negative damping); with the modelled human (the human player's
 best response ``K_h`` to ``K_eff``, cost ``l_h``) it is ``A - B K_eff - B K_h``.
+The worst case, a released stylus with zero device damping and the SDK's windowed
+velocity estimate, is :mod:`softnash_study.control.release` (``ModeGains.release``).
 """
 
 from __future__ import annotations
@@ -35,7 +37,9 @@ import numpy as np
 from pydantic import ValidationError
 
 from softnash_study.control.dynamics import StylusModel, stylus_model
+from softnash_study.control.estimator import DEFAULT_VELOCITY_WINDOW_S
 from softnash_study.control.game import human_best_response
+from softnash_study.control.release import ReleaseAnalysis, analyse_release
 from softnash_study.control.riccati import solve_dare, spectral_radius
 from softnash_study.control.softnash import best_response_gains
 from softnash_study.errors import ModelError
@@ -59,6 +63,7 @@ class ModeGains:
     spectral_radius: float  # of A - B K_eff (fixture alone)
     spectral_radius_with_human: float  # of A - B (K_eff + K_h)
     stable: bool
+    release: ReleaseAnalysis  # the released stylus, zero device damping, windowed velocity
     warnings: tuple[str, ...] = field(default=())
 
     @property
@@ -84,6 +89,11 @@ class StudyGains:
     R_h: np.ndarray  # (3, 3)
     value_function: str
     modes: tuple[ModeGains, ...]
+
+    @property
+    def active_modes(self) -> tuple[str, ...]:
+        """Modes whose fixture puts energy into a released stylus with zero device damping (``release.grows``)."""
+        return tuple(m.name for m in self.modes if m.release.grows)
 
     def mode(self, name: str) -> ModeGains:
         for m in self.modes:
@@ -123,6 +133,7 @@ class StudyGains:
                     "spectral_radius": m.spectral_radius,
                     "spectral_radius_with_human": m.spectral_radius_with_human,
                     "stable": m.stable,
+                    "released_worst_case": m.release.to_json(),
                     "warnings": list(m.warnings),
                 }
                 for m in self.modes
@@ -161,8 +172,9 @@ def human_weights(ctrl: Controller, effort_scale: float = 1.0) -> tuple[np.ndarr
 
 
 def mode_gains(model: StylusModel, ctrl: Controller, mode: Mode, *, P_literal: Optional[np.ndarray] = None,
-               effort_scale: float = 1.0) -> ModeGains:
-    """Gains, stability and warnings of one mode (``P_literal``: the shared P_r, computed if not given)."""
+               effort_scale: float = 1.0, velocity_window_s: float = DEFAULT_VELOCITY_WINDOW_S) -> ModeGains:
+    """Gains, stability and warnings of one mode (``P_literal``: the shared P_r, computed if not given;
+    ``velocity_window_s``: the SDK estimator's window modelled in the released worst case)."""
     A, B = model.A, model.B
     ctrl = _effective_controller(ctrl, mode)
     Q, R, S, alpha = _weights(ctrl)
@@ -206,21 +218,39 @@ def mode_gains(model: StylusModel, ctrl: Controller, mode: Mode, *, P_literal: O
             f"{mode.name}: the velocity feed-through k_uh*alpha(tau) exceeds the modelled damping by {-low:.3g} N s/m "
             "(the fixture would inject energy)"
         )
+    release = analyse_release(model.mass, model.dt, K_eff, velocity_window_s)
+    if release.grows:
+        warnings.append(release_warning(mode.name, release, model))
     stable = rho <= 1 + 1e-12 and rho_h < 1
     for a in (K, alpha_tau, G, K_eff, K_h):
         a.setflags(write=False)
     return ModeGains(name=mode.name, kind=mode.kind, tau=None if mode.tau is None else float(mode.tau), K=K,
                      alpha_tau=alpha_tau, k_uh=k_uh, G=G, K_eff=K_eff, K_h=K_h, H=H, P=P, spectral_radius=rho,
-                     spectral_radius_with_human=rho_h, stable=stable, warnings=tuple(warnings))
+                     spectral_radius_with_human=rho_h, stable=stable, release=release,
+                     warnings=tuple(warnings))
 
 
-def compute_gains(protocol: Protocol, *, effort_scale: float = 1.0) -> StudyGains:
+def release_warning(name: str, r: ReleaseAnalysis, model: StylusModel) -> str:
+    """The worst-case warning of a mode whose fixture drives a released, undamped stylus, with its margin."""
+    need = ("no device damping up to 1000 N s/m makes it settle" if not np.isfinite(r.damping_needed)
+            else f"it settles only with at least {r.damping_needed:.3g} N s/m of device damping")
+    net = " ".join(f"{v:.3g}" for v in r.net_velocity_gain)
+    model_b = " ".join(f"{v:g}" for v in np.unique(model.damping))
+    return (f"{name}: puts energy into a released stylus with zero device damping (velocity from the SDK's "
+            f"{r.window_s * 1e3:g} ms window): spectral radius {r.spectral_radius:.6f} > 1, the motion grows "
+            f"x{r.growth_per_second(model.dt):.3g} per second; net velocity gain K_v - k_uh*alpha(tau) = {net} N s/m; "
+            f"{need} (the protocol models {model_b} N s/m, an unmeasured figure)")
+
+
+def compute_gains(protocol: Protocol, *, effort_scale: float = 1.0,
+                  velocity_window_s: float = DEFAULT_VELOCITY_WINDOW_S) -> StudyGains:
     """All modes' gains for ``protocol`` (raises ModelError for an unusable model)."""
     model = stylus_model(as_vector3(protocol.stylus.mass_kg), as_vector3(protocol.stylus.damping_Ns_per_m), protocol.trial.dt)
     ctrl = protocol.controller
     Q, R, S, alpha = _weights(ctrl)
     P = solve_dare(model.A, model.B, Q, R, names=("Q_r", "R_r"))
-    modes = tuple(mode_gains(model, ctrl, m, P_literal=P, effort_scale=effort_scale) for m in protocol.modes)
+    modes = tuple(mode_gains(model, ctrl, m, P_literal=P, effort_scale=effort_scale,
+                             velocity_window_s=velocity_window_s) for m in protocol.modes)
     Q_h, R_h = human_weights(ctrl, effort_scale)
     for a in (Q, R, S, alpha, P, Q_h, R_h):
         a.setflags(write=False)
