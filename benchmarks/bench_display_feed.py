@@ -7,9 +7,9 @@ Prints three tables:
 2. the display process's frame rate headless (``SDL_VIDEODRIVER=dummy`` unless a
    screen is there): at the default 60 Hz cap and uncapped (fps=1000), while a
    1 kHz loop publishes;
-3. a paced 1 kHz servo-like loop (``realtime.Pacer`` inside ``realtime_section``,
+3. a paced 1 kHz servo-like loop (``servo.pacer.Pacer`` inside ``realtime_section``,
    one ``publish`` per step) with the display off and on: period p50/p99/max, late
-   steps, share of periods over 2 ms (``realtime.timing_summary``).
+   steps, share of periods over 2 ms (``servo.pacer.timing_summary``).
 
 Options: ``--seconds S`` per run (default 3), ``--calls N`` publish calls (default 200000).
 """
@@ -27,7 +27,7 @@ if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 from softnash_study.display import DisplayClient, DisplayFeed  # noqa: E402
-from softnash_study.realtime import Pacer, realtime_section, timing_summary  # noqa: E402
+from softnash_study.servo.pacer import Pacer, realtime_section, timing_summary  # noqa: E402
 
 LO, HI = [-0.05, -0.06, -0.045], [0.05, 0.06, 0.045]
 

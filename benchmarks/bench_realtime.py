@@ -20,14 +20,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from softnash_study.config.protocol import load_protocol  # noqa: E402
+from softnash_study.config.targets import generate_target  # noqa: E402
 from softnash_study.control import compute_gains  # noqa: E402
 from softnash_study.devices.sim import SimDevice, chunk_length  # noqa: E402
-from softnash_study.operator import draw_participant, prepare_operator_trial  # noqa: E402
-from softnash_study.protocol import load_protocol  # noqa: E402
-from softnash_study.realtime import Pacer, realtime_section, timing_summary  # noqa: E402
-from softnash_study.simulation import TrialContext  # noqa: E402
-from softnash_study.trajectory import generate_target  # noqa: E402
-from softnash_study.trialrun import StopFlag, run_trial  # noqa: E402
+from softnash_study.servo.pacer import Pacer, realtime_section, timing_summary  # noqa: E402
+from softnash_study.servo.trial import StopFlag, run_trial  # noqa: E402
+from softnash_study.simulator.batch import TrialContext  # noqa: E402
+from softnash_study.simulator.participant import draw_participant, prepare_operator_trial  # noqa: E402
 
 
 def bare_loop(n: int, dt: float) -> np.ndarray:

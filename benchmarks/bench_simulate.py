@@ -23,9 +23,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from softnash_study.protocol import load_protocol  # noqa: E402
-from softnash_study.simulation import TrialSpec, participant_seed, simulate_batch  # noqa: E402
-from softnash_study.study_sim import simulate_study, summary_by_mode  # noqa: E402
+from softnash_study.config.protocol import load_protocol  # noqa: E402
+from softnash_study.simulator.batch import TrialSpec, participant_seed, simulate_batch  # noqa: E402
+from softnash_study.simulator.study import simulate_study, summary_by_mode  # noqa: E402
 
 
 def main() -> None:

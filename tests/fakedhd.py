@@ -5,7 +5,7 @@ per test session, removed at exit) and returns its path.  Without gcc it raises,
 tests that need it fail loudly instead of being skipped.  :class:`FakeDhd` reads the
 fake's call log and last force; the pytest fixture :func:`fake_dhd` points
 ``SOFTNASH_DHD_LIB`` at the fake, clears every ``FAKE_DHD_*`` variable and resets the
-fake (import it into a test module: ``from fakedhd import fake_dhd``).
+fake (``tests/conftest.py`` makes it available to every test).
 """
 
 from __future__ import annotations

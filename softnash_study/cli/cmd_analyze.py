@@ -25,7 +25,7 @@ def analyze_cmd(
     force: Annotated[bool, typer.Option("--force", help="Replace an earlier analysis in --out.")] = False,
 ) -> None:
     """RM-ANOVA (with Greenhouse-Geisser), mixed models with Holm-corrected contrasts, CIs, Cronbach's alpha and figures."""
-    from softnash_study.analysis import METRICS, analyze
+    from softnash_study.analysis.analyze import METRICS, analyze
 
     res = analyze(data, out_dir=out, reference=reference, include_incomplete=include_incomplete,
                   exclude_fades=exclude_fades, force=force)

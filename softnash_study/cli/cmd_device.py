@@ -182,7 +182,7 @@ def check(
         raise InputError(f"--test-force: must be in (0, {TEST_FORCE_MAX_N:g}] N, got {test_force:g}")
     proto = None
     if protocol is not None:
-        from softnash_study.protocol import load_protocol
+        from softnash_study.config.protocol import load_protocol
 
         proto = load_protocol(protocol).protocol
     name = device or (proto.device.backend if proto is not None else "omega6")

@@ -30,7 +30,7 @@ def export_cmd(
     Damaged or foreign files are reported and skipped; the command fails only if
     nothing could be exported.  Input files are never written.
     """
-    from softnash_study.export import export
+    from softnash_study.analysis.export import export
 
     res = export(data, out=out, samples_dir=samples, include_incomplete=include_incomplete,
                  exclude_fades=exclude_fades, force=force)

@@ -20,8 +20,8 @@ def gains(
 ) -> None:
     """Show each mode's gains (tau, stiffness, damping, alpha(tau)), spectral radius and stability, and the
     worst case beside it: the released stylus with zero device damping and the SDK's windowed velocity."""
+    from softnash_study.config.protocol import load_protocol
     from softnash_study.control import compute_gains
-    from softnash_study.protocol import load_protocol
 
     lp = load_protocol(protocol)
     g = compute_gains(lp.protocol)

@@ -25,8 +25,8 @@ def preview(
 
     Real time on a screen; headless (SDL_VIDEODRIVER=dummy) it runs as fast as possible.
     """
-    from softnash_study.display.preview import preview_trial
-    from softnash_study.protocol import load_protocol
+    from softnash_study.config.protocol import load_protocol
+    from softnash_study.simulator.preview import preview_trial
 
     lp = load_protocol(protocol)
     res = preview_trial(lp, mode=mode, seconds=seconds, screenshot=screenshot, force=force, fullscreen=fullscreen,

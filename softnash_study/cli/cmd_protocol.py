@@ -16,8 +16,8 @@ app.add_typer(protocol_app, name="protocol")
 @command("validate")
 def validate(protocol: ProtocolArg) -> None:
     """Check a protocol file and print a short summary (exit 2 with a one-line error when invalid)."""
+    from softnash_study.config.protocol import load_protocol
     from softnash_study.control import compute_gains
-    from softnash_study.protocol import load_protocol
 
     from softnash_study.questionnaires import load_questionnaires
 
@@ -44,6 +44,6 @@ def validate(protocol: ProtocolArg) -> None:
 @handle_errors
 def schema() -> None:
     """Print the JSON Schema of protocol files."""
-    from softnash_study.protocol import protocol_json_schema
+    from softnash_study.config.protocol import protocol_json_schema
 
     typer.echo(json.dumps(protocol_json_schema(), indent=2))

@@ -27,8 +27,8 @@ def schedule(
     Balance notes (what stays unbalanced when N is not a multiple of the number of
     sequences) go to stderr.
     """
-    from softnash_study.protocol import load_protocol
-    from softnash_study.schedule import default_schedule_path, make_schedule, write_schedule
+    from softnash_study.config.protocol import load_protocol
+    from softnash_study.config.schedule import default_schedule_path, make_schedule, write_schedule
 
     lp = load_protocol(protocol)
     sched = make_schedule(lp, participants=participants, seed=seed, design=design)

@@ -31,8 +31,8 @@ def simulate(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
-    from softnash_study.protocol import load_protocol
-    from softnash_study.study_sim import simulate_study, summary_by_mode
+    from softnash_study.config.protocol import load_protocol
+    from softnash_study.simulator.study import simulate_study, summary_by_mode
 
     lp = load_protocol(protocol)
     console = Console(file=sys.stderr, width=120)

@@ -36,6 +36,8 @@ from typing import Optional
 import numpy as np
 from pydantic import ValidationError
 
+from softnash_study.config.protocol import Controller, Mode, Protocol, as_matrix3, as_vector3
+from softnash_study.config.yamlio import format_validation_error
 from softnash_study.control.dynamics import StylusModel, stylus_model
 from softnash_study.control.estimator import DEFAULT_VELOCITY_WINDOW_S
 from softnash_study.control.game import human_best_response
@@ -43,8 +45,6 @@ from softnash_study.control.release import ReleaseAnalysis, analyse_release
 from softnash_study.control.riccati import solve_dare, spectral_radius
 from softnash_study.control.softnash import best_response_gains
 from softnash_study.errors import ModelError
-from softnash_study.protocol import Controller, Mode, Protocol, as_matrix3, as_vector3
-from softnash_study.yamlio import format_validation_error
 
 
 @dataclass(frozen=True)

@@ -38,9 +38,9 @@ from typing import Optional
 
 import numpy as np
 
+from softnash_study.config.protocol import DEVICE_FORCE_LIMIT_N
 from softnash_study.devices.base import Device, DeviceInfo
 from softnash_study.errors import DeviceError, InputError
-from softnash_study.protocol import DEVICE_FORCE_LIMIT_N
 
 #: the workspace used when neither a display nor a workspace is given (protocols/softnash-omega6.yaml's box)
 DEFAULT_WORKSPACE_MIN = (-0.05, -0.06, -0.045)

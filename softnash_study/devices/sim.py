@@ -3,7 +3,7 @@
 :class:`SimWorld` advances ``B`` trials together: the true plant (hand + stylus,
 exact ZOH, with the protocol's mass/damping mismatch), the sensor (white noise and
 quantisation of the readings) and the simulated participant of
-:mod:`softnash_study.operator`.  Per step ``k``::
+:mod:`softnash_study.simulator.participant`.  Per step ``k``::
 
     measure(k):   p_m = Q(p + n_p),  v_m = v + n_v          -> history[k]
     advance(k, F):
@@ -27,11 +27,11 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from softnash_study.config.protocol import SimDevice as SimSettings
 from softnash_study.devices.base import Device, DeviceInfo
 from softnash_study.errors import DeviceError
-from softnash_study.operator import OperatorTrial
-from softnash_study.protocol import SimDevice as SimSettings
-from softnash_study.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
+from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
+from softnash_study.simulator.participant import OperatorTrial
 
 
 def chunk_length(protocol) -> int:
@@ -45,7 +45,7 @@ class SimWorld:
     Parameters
     ----------
     trials
-        One :class:`~softnash_study.operator.OperatorTrial` per batch member.
+        One :class:`~softnash_study.simulator.participant.OperatorTrial` per batch member.
     start
         ``(B, 3)`` initial stylus positions (at rest), m.
     sensor
@@ -171,8 +171,8 @@ class SimDevice(Device):
         self._world: Optional[SimWorld] = None
         self._k = 0
         self._n = 0
+        from softnash_study.config.protocol import as_vector3
         from softnash_study.control.dynamics import stylus_model
-        from softnash_study.protocol import as_vector3
 
         dt = 0.001 if protocol is None else protocol.trial.dt
         mass = 0.3 if protocol is None else as_vector3(protocol.stylus.mass_kg)

@@ -8,7 +8,7 @@ handle input events, read the latest consistent state, draw it
 (:func:`~softnash_study.display.render.render_frame`), flip, report its status.
 It runs at a lower scheduling priority (``nice +5``) than the servo loop, off the
 CPU the servo loop pins itself to (the highest one, see
-:func:`softnash_study.realtime.realtime_section`) when there are several, and ignores
+:func:`softnash_study.servo.pacer.realtime_section`) when there are several, and ignores
 SIGINT (the parent handles Ctrl-C and closes it).  It exits when told to, when the
 phase becomes ``CLOSING``, or when the parent's end of the control pipe closes.
 

@@ -1,4 +1,4 @@
-"""Line numbers for hand-made validation messages (the node tree of :func:`softnash_study.yamlio.parse_yaml`)."""
+"""Line numbers for hand-made validation messages (the node tree of :func:`softnash_study.config.yamlio.parse_yaml`)."""
 
 from __future__ import annotations
 

@@ -24,11 +24,11 @@ from typing import Any, Mapping, Optional, Sequence, Union
 
 import yaml
 
+from softnash_study.config.yamlio import parse_yaml, read_text_file
 from softnash_study.errors import AnswersError
 from softnash_study.questionnaires._yaml import line_suffix
 from softnash_study.questionnaires.items import Questionnaire, build_result
 from softnash_study.records import QuestionnaireResult
-from softnash_study.yamlio import parse_yaml, read_text_file
 
 Values = tuple[int, ...]
 

@@ -34,10 +34,10 @@ from typing import Any, Iterable, Mapping, Optional, Sequence, Union
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, ValidationError, model_validator
 
+from softnash_study.config.yamlio import format_validation_error, parse_yaml, read_text_file
 from softnash_study.errors import ProtocolError
 from softnash_study.questionnaires._yaml import line_suffix
 from softnash_study.records import QuestionnaireResult
-from softnash_study.yamlio import format_validation_error, parse_yaml, read_text_file
 
 #: Questionnaires shipped with the package (``<name>.yaml`` next to this module).
 BUILTIN_NAMES: tuple[str, ...] = ("soas", "tlx")
@@ -320,7 +320,7 @@ def load_questionnaires(refs: Sequence[Any], *, base_dir: Union[str, Path]) -> l
     Parameters
     ----------
     refs
-        The protocol's ``questionnaires`` list (:class:`~softnash_study.protocol.QuestionnaireRef`;
+        The protocol's ``questionnaires`` list (:class:`~softnash_study.config.protocol.QuestionnaireRef`;
         plain names or mappings with the same keys are accepted too).
     base_dir
         Folder of the protocol file; relative ``file`` / ``extra_items_file`` paths are resolved against it.

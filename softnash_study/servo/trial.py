@@ -1,0 +1,140 @@
+"""One trial on a device: the servo loop (a batch of one) with pacing, safety and recording.
+
+Per step ``k``: wait for the deadline (real time) -> read the device -> servo step
+(controller + clip + fade + watchdog + fault check) -> send the force -> record.
+Everything the loop touches is preallocated; a stop request (Ctrl-C handler),
+a fault or a device error ends the trial with zero force and the samples so far.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from softnash_study.clock import now_iso
+from softnash_study.config.protocol import Protocol
+from softnash_study.config.targets import TargetPath
+from softnash_study.control.modes import ModeGains
+from softnash_study.errors import DeviceError
+from softnash_study.records import FLAG_FAULT, FLAG_LATE, TrialRecord
+from softnash_study.servo.pacer import Pacer, realtime_section, timing_summary
+from softnash_study.servo.step import ServoStep
+
+
+@dataclass
+class StopFlag:
+    """Set from a signal handler or another thread to end the running trial at the next step."""
+
+    reason: str = ""
+    _event: threading.Event = field(default_factory=threading.Event)
+
+    def set(self, reason: str) -> None:
+        self.reason = reason
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def clear(self) -> None:
+        self.reason = ""
+        self._event.clear()
+
+
+@dataclass
+class TrialOutcome:
+    record: TrialRecord
+    error: Optional[str]  # a device error message when the trial ended on one
+    realtime: dict
+
+
+def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath, trial_index: int, seed: int,
+              realtime: bool, stop: StopFlag, on_progress: Optional[Callable[[int, float, float], None]] = None,
+              progress_every: int = 100, publish: Optional[Callable[[np.ndarray, np.ndarray, float], None]] = None,
+              publish_every: int = 16, clock=time.perf_counter) -> TrialOutcome:
+    """Run one trial; returns its record (``complete=False`` when it ended early)."""
+    tr, safety = protocol.trial, protocol.safety
+    dt = tr.dt
+    n = target.position.shape[0]
+    q = np.ascontiguousarray(target.position)
+    qd = np.ascontiguousarray(target.velocity)
+    servo = ServoStep.for_protocol(protocol, G=mode.G[None], k_uh=np.array([mode.k_uh]), target=q, target_velocity=qd)
+    rec = {name: np.zeros((n, 3)) for name in ("position", "velocity", "force", "force_command", "human_command")}
+    timestamps = np.zeros(n)
+    flags = np.zeros(n, dtype=np.uint8)
+    s = np.zeros((1, 6))  # measured [p, p']
+    p0, v0 = s[0, :3], s[0, 3:]
+    late_margin = safety.watchdog_late_s
+    pacer = Pacer(dt, clock=clock) if realtime else None
+    pos, vel, frc, fcm, hcm = rec["position"], rec["velocity"], rec["force"], rec["force_command"], rec["human_command"]
+    error: Optional[str] = None
+    abort = ""
+    m = n
+    started = now_iso()
+    with realtime_section(enabled=realtime) as applied:
+        if pacer is not None:
+            pacer.start()
+        for k in range(n):
+            late = False
+            if pacer is not None:
+                late = pacer.wait() > late_margin
+            try:
+                timestamps[k] = device.read(p0, v0)
+            except DeviceError as exc:
+                error = str(exc)
+                abort = f"device error: {exc}"
+                m = k
+                break
+            F = servo.step(k, s, late)
+            try:
+                device.send_force(F[0])
+            except DeviceError as exc:
+                error = str(exc)
+                abort = f"device error: {exc}"
+                m = k
+                break
+            pos[k] = p0
+            vel[k] = v0
+            frc[k] = F[0]
+            fcm[k] = servo.force_command[0]
+            hcm[k] = servo.human_command[0]
+            flags[k] = servo.base_flags[k] | servo.flags[0]
+            if servo.any_fault:
+                abort = "fault: non-finite value or stylus faster than safety.max_velocity_m_s"
+                m = k + 1
+                break
+            if stop.is_set():
+                abort = stop.reason or "stopped"
+                m = k + 1
+                break
+            if publish is not None and k % publish_every == 0:
+                publish(p0, q[k], k / n)
+            if on_progress is not None and k % progress_every == 0:
+                err = math.sqrt(float(((p0 - q[k]) ** 2).sum()))
+                on_progress(k, err, math.sqrt(float((F[0] ** 2).sum())))
+    # zero force at once when the trial ended early (the session closes the device on errors)
+    if m < n and error is None:
+        try:
+            device.send_force(np.zeros(3))
+        except DeviceError as exc:
+            error = str(exc)
+    ended = now_iso()
+    time_axis = np.arange(m) * dt
+    ts = timestamps[:m]
+    samples = {"time": time_axis, "timestamps": ts.copy(), "position": pos[:m].copy(), "velocity": vel[:m].copy(),
+               "target": q[:m].copy(), "target_velocity": qd[:m].copy(), "force": frc[:m].copy(),
+               "force_command": fcm[:m].copy(), "human_command": hcm[:m].copy(), "flags": flags[:m].copy()}
+    if abort and m > 0:
+        samples["flags"][m - 1] |= FLAG_FAULT if abort.startswith(("fault", "device")) else 0
+    summary = timing_summary(samples["timestamps"], (samples["flags"] & FLAG_LATE) != 0)
+    attrs = {"abort_reason": abort, "n_samples_planned": n, "realtime": bool(realtime),
+             "reanchors": 0 if pacer is None else pacer.reanchors, **summary.as_attrs(),
+             **{f"rt_{k}": ("" if v is None else v) for k, v in applied.items()}}
+    record = TrialRecord(trial_index=trial_index, mode=mode.name, kind=mode.kind,
+                         tau=math.nan if mode.tau is None else mode.tau, seed=seed, complete=(m == n and not abort),
+                         started=started, ended=ended, sample_rate_hz=tr.sample_rate_hz, samples=samples, attrs=attrs)
+    return TrialOutcome(record=record, error=error, realtime=applied)

@@ -1,0 +1,137 @@
+"""The session's terminal: the experimenter's console, the participant's prompts, the countdown, Ctrl-C handling.
+
+Experimenter lines (with the mode name, unless blind) go to stderr; participant-facing
+text (mode-blind) and questionnaires to stdout/stdin.  For the whole session Ctrl-C only
+sets a flag (:func:`sigint_to_flag`); blocking terminal reads are interruptible
+(:func:`keyboard_interrupt`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+import time
+from typing import TextIO
+
+import numpy as np
+
+from softnash_study.errors import SessionInterrupted
+
+
+class SessionUI:
+    """The experimenter's console and the participant's prompts (terminal).
+
+    Experimenter lines (with the mode name) go to ``err``; participant-facing
+    text (mode-blind) and questionnaires to ``out``/``inp``.
+    """
+
+    def __init__(self, *, inp: TextIO = sys.stdin, out: TextIO = sys.stdout, err: TextIO = sys.stderr,
+                 interactive: bool = False, blind: bool = False):
+        self.inp, self.out, self.err = inp, out, err
+        self.interactive = interactive
+        self.blind = blind
+
+    def mode(self, name: str) -> str:
+        """A mode's name for the console: hidden in a double-blind session (the file records it)."""
+        return "(mode hidden)" if self.blind else name
+
+    def experimenter(self, text: str) -> None:
+        print(f"[experimenter] {text}", file=self.err, flush=True)
+
+    def participant(self, text: str) -> None:
+        print(text, file=self.out, flush=True)
+
+    def ask(self, prompt: str) -> str:
+        """Read one line from the experimenter (interactive only); EOF ends the session."""
+        print(prompt, end="", file=self.err, flush=True)
+        try:
+            with keyboard_interrupt():
+                line = self.inp.readline()
+        except KeyboardInterrupt:
+            raise SessionInterrupted("interrupted at the experimenter's prompt (Ctrl-C); committed trials are safe, "
+                                     "run the same command again to resume") from None
+        if line == "":
+            raise SessionInterrupted("end of input at the experimenter's prompt; committed trials are safe, "
+                                     "run the same command again to resume")
+        return line.strip()
+
+    @contextlib.contextmanager
+    def trial_progress(self, total_s: float, label: str):
+        """Yields ``update(k_seconds, error_mm, force_N)``; a rich progress bar on a terminal, else silent."""
+        if not getattr(self.err, "isatty", lambda: False)():
+            yield lambda t, e, f: None
+            return
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        console = Console(file=self.err)
+        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
+                      TimeElapsedColumn(), console=console, auto_refresh=False, transient=True) as prog:
+            task = prog.add_task(label, total=total_s, info="")
+            last = [0.0]
+
+            def update(t: float, err_mm: float, force_N: float) -> None:
+                now = time.monotonic()
+                if now - last[0] >= 0.1:
+                    last[0] = now
+                    prog.update(task, completed=t, info=f"error {err_mm:5.1f} mm  force {force_N:4.1f} N")
+                    prog.refresh()
+
+            yield update
+
+
+@contextlib.contextmanager
+def keyboard_interrupt() -> "contextlib.AbstractContextManager[None]":
+    """Inside: Ctrl-C raises KeyboardInterrupt again (for blocking terminal reads: the
+    questionnaires and the experimenter's prompts); the session's handler is restored after."""
+    try:
+        old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+@contextlib.contextmanager
+def sigint_to_flag(stop) -> "contextlib.AbstractContextManager[None]":
+    """Ctrl-C sets ``stop`` instead of raising KeyboardInterrupt wherever the main thread is.
+
+    A KeyboardInterrupt raised inside h5py (a commit, a read) or a device call surfaces
+    as a SystemError or leaves the library in a bad state; the flag is checked at safe
+    points instead: every servo step, the countdown, and between trials.
+    """
+    try:
+        old = signal.signal(signal.SIGINT, lambda s, f: stop.set("interrupted by the experimenter (Ctrl-C)"))
+    except ValueError:  # not the main thread
+        old = None
+    try:
+        yield
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
+
+
+def countdown(ui: SessionUI, display, seconds: float, stop) -> None:
+    """Count down ``seconds`` at the terminal (and in the participant window), stopping early on Ctrl-C."""
+    if seconds <= 0:
+        return
+    t_end = time.monotonic() + seconds
+    shown = None
+    while True:
+        left = t_end - time.monotonic()
+        if stop.is_set():
+            return
+        if left <= 0:
+            break
+        if display is not None:
+            display.showcountdown(left)
+        whole = int(np.ceil(left))
+        if whole != shown:
+            ui.participant(f"  {whole} ...")
+            shown = whole
+        time.sleep(min(0.05, left))
+    ui.participant("  Go!")

@@ -1,0 +1,246 @@
+"""The simulated participant: the person holding the stylus in the simulator.
+
+The model and the sources of its numbers are in docs/simulated-participant.md.  In
+short, the hand's force on the stylus is ``F_h = F_vol + F_int``:
+
+- ``F_vol``, voluntary, from delayed perception (delay ``D``) with bandwidth-limited
+  anticipation, through a first-order neuromuscular lag ``T_nm``, with
+  signal-dependent motor noise and a low-passed remnant::
+
+      p_hat = p(t - D) + a D p'(t - D)                    own position, extrapolated
+      g_hat = g(t - D) + a D g'_f(t - D)                  aim point g = q + d, extrapolated
+      c     = -K_h [p_hat - g_hat; p'(t - D) - g'_f(t - D)] + b_tot g'_f(t - D) + sat(K_fp d) + r(t)
+      T_nm F_vol' + F_vol = c (1 + sigma_m xi(t))
+
+  ``K_h`` is the human player's best response (an LQR with the cost l_h of the
+  protocol's ``controller.human``) to the fixture's policy ``K_eff`` in that mode,
+  on the hand-plus-stylus plant: weaker assistance, more human effort.
+  ``g'_f`` is the aim velocity low-passed at ``anticipation_bandwidth_hz``;
+  ``b_tot g'_f`` is the learned feedforward against the damping; ``K_fp d`` (the
+  fixture's stiffness times the deliberate offset ``d``) is the force the operator
+  learns it must add to hold an off-target aim against the fixture (saturated at
+  the fixture's force limit, which the operator has felt).
+- ``F_int``, intrinsic (undelayed) co-contraction during a deliberate deviation::
+
+      F_int = e(t) (s - 1) (k_0 (g - p) - b_arm p')
+
+  with ``e(t)`` the deviation envelope and ``s`` the stiffening factor.
+
+The hand-arm mass and damping are added to the stylus's (the person is part of the
+plant the device moves).  Deliberate deviations: Poisson onsets at
+``deviation_rate_per_min``, each aiming ``deviation_amplitude_m`` off the target in
+a random direction for ``deviation_duration_s``, with raised-cosine ramps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from softnash_study.config.protocol import Population, Protocol, as_vector3
+from softnash_study.config.targets import TargetPath, upsample_factor
+from softnash_study.control.dynamics import stylus_model
+from softnash_study.control.game import human_best_response
+from softnash_study.control.modes import ModeGains, human_weights
+
+#: baseline intrinsic hand stiffness scaled by (stiffening - 1) during deviations, N/m
+#: (hand stiffness in posture control is 100-300 N/m: Mussa-Ivaldi et al. 1985; Perreault et al. 2001)
+INTRINSIC_STIFFNESS_N_PER_M = 150.0
+#: ramp of a deliberate deviation, s
+DEVIATION_RAMP_S = 0.3
+
+
+@dataclass(frozen=True)
+class ParticipantParams:
+    """One simulated participant, drawn from the protocol's population."""
+
+    seed: int
+    delay_s: float
+    neuromuscular_lag_s: float
+    motor_noise_ratio: float
+    remnant_N: float
+    anticipation: float
+    anticipation_bandwidth_hz: float
+    effort_scale: float
+    arm_mass_kg: float
+    arm_damping_Ns_per_m: float
+    deviation_rate_per_min: float
+    stiffening: float
+
+    def as_attrs(self) -> dict:
+        return {f"participant_{k}": float(v) if k != "seed" else int(v) for k, v in self.__dict__.items()}
+
+
+def draw_participant(population: Population, seed: int) -> ParticipantParams:
+    """Draw each parameter uniformly from its [low, high] range with ``default_rng(seed)``."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EED]))
+    names = ["delay_s", "neuromuscular_lag_s", "motor_noise_ratio", "remnant_N", "anticipation",
+             "anticipation_bandwidth_hz", "effort_scale", "arm_mass_kg", "arm_damping_Ns_per_m",
+             "deviation_rate_per_min", "stiffening"]
+    vals = {n: float(rng.uniform(*getattr(population, n))) for n in names}
+    return ParticipantParams(seed=int(seed), **vals)
+
+
+@dataclass(frozen=True)
+class Deviation:
+    onset_s: float
+    duration_s: float
+    offset_m: tuple[float, float, float]
+
+
+def draw_deviations(*, rng: np.random.Generator, duration_s: float, rate_per_min: float,
+                    duration_range: list[float], amplitude_range: list[float]) -> list[Deviation]:
+    """Poisson onsets (none in the first 2 s and the last 1 s), non-overlapping, random directions."""
+    out: list[Deviation] = []
+    if rate_per_min <= 0:
+        return out
+    mean_gap = 60.0 / rate_per_min
+    t = 2.0 + rng.exponential(mean_gap)
+    while True:
+        dur = float(rng.uniform(*duration_range))
+        direction = rng.standard_normal(3)
+        direction /= max(np.linalg.norm(direction), 1e-12)
+        amp = float(rng.uniform(*amplitude_range))
+        if t + dur > duration_s - 1.0:
+            break
+        out.append(Deviation(onset_s=float(t), duration_s=dur, offset_m=tuple((amp * direction).tolist())))
+        t += dur + 0.5 + rng.exponential(mean_gap)
+    return out
+
+
+def deviation_signals(deviations: list[Deviation], t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Offset ``d(t)`` (N, 3), its derivative, and the envelope ``e(t)`` in [0, 1] (N,)."""
+    env = np.zeros_like(t)
+    denv = np.zeros_like(t)
+    d = np.zeros((t.shape[0], 3))
+    dd = np.zeros((t.shape[0], 3))
+    for dev in deviations:
+        ramp = min(DEVIATION_RAMP_S, dev.duration_s / 2)
+        t0, t1 = dev.onset_s, dev.onset_s + dev.duration_s
+        m = (t >= t0) & (t <= t1)
+        if not m.any():
+            continue
+        tt = t[m]
+        up = np.clip((tt - t0) / ramp, 0, 1)
+        down = np.clip((t1 - tt) / ramp, 0, 1)
+        e = np.minimum(0.5 * (1 - np.cos(np.pi * up)), 0.5 * (1 - np.cos(np.pi * down)))
+        de = np.where(up < 1, 0.5 * np.pi / ramp * np.sin(np.pi * up), 0.0) - np.where(
+            down < 1, 0.5 * np.pi / ramp * np.sin(np.pi * down), 0.0)
+        env[m] = e
+        denv[m] = de
+        off = np.asarray(dev.offset_m)
+        d[m] = e[:, None] * off
+        dd[m] = de[:, None] * off
+    return d, dd, env
+
+
+@dataclass
+class OperatorTrial:
+    """Everything the simulated stylus needs for one trial of one participant.
+
+    The slow open-loop signals are kept at the coarse rate (``factor`` servo samples per
+    coarse sample) and interpolated a chunk at a time by the simulator; only the deviation
+    envelope is kept per servo sample.
+    """
+
+    A: np.ndarray  # (6, 6) true plant, hand + stylus
+    B: np.ndarray  # (6, 3)
+    K_h: np.ndarray  # (3, 6)
+    delay_steps: int
+    prediction_s: float  # a * D
+    lag_a: float  # exp(-dt / T_nm)
+    motor_noise: float
+    factor: int  # servo samples per coarse sample
+    drive_c: np.ndarray  # (N_c, 3): K_h [g_hat; g'_f] + b_tot g'_f + sat(K_fp d) + remnant, not yet delayed
+    xi_c: np.ndarray  # (N_c, 3) standard normal motor noise, held over each coarse sample
+    offset_c: np.ndarray  # (N_c, 3) deliberate offset d of the aim point g = q + d
+    env: np.ndarray  # (N,) float32 deviation envelope
+    k_co: float  # (s - 1) k_0
+    b_co: float  # (s - 1) b_arm
+    deviations: list[Deviation]
+    sensor_seed: int  # seed of the trial's sensor-noise stream
+
+
+def true_plant(protocol: Protocol, params: ParticipantParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact ZOH model of hand + stylus (with the simulator's mass/damping mismatch); also returns b_tot."""
+    sim = protocol.device.sim
+    m = as_vector3(protocol.stylus.mass_kg) * sim.mass_scale + params.arm_mass_kg
+    b = as_vector3(protocol.stylus.damping_Ns_per_m) * sim.damping_scale + params.arm_damping_Ns_per_m
+    model = stylus_model(m, b, protocol.trial.dt)
+    return model.A, model.B, b
+
+
+def human_gains(protocol: Protocol, params: ParticipantParams, mode: ModeGains, *, plant: tuple | None = None) -> np.ndarray:
+    """``K_h``: the human's LQR best response (cost l_h, R_h scaled by effort_scale) to the fixture ``K_eff``,
+    on the hand + stylus plant (``plant``: :func:`true_plant`, computed if not given)."""
+    A, B, _ = plant if plant is not None else true_plant(protocol, params)
+    Q_h, R_h = human_weights(protocol.controller, params.effort_scale)
+    K_h, _ = human_best_response(np.asarray(mode.K_eff), A=A, B=B, Q_h=Q_h, R_h=R_h)
+    return K_h
+
+
+def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mode: ModeGains, target: TargetPath,
+                           trial_seed: int, plant: tuple | None = None, K_h: np.ndarray | None = None) -> OperatorTrial:
+    """Precompute the open-loop parts of the participant's behaviour for one trial.
+
+    ``plant`` (:func:`true_plant`) and ``K_h`` (:func:`human_gains`) may be passed in when
+    already computed for this participant (and mode).
+    """
+    dt = protocol.trial.dt
+    n = target.position.shape[0]
+    t = np.arange(n) * dt
+    rng = np.random.default_rng(np.random.SeedSequence([int(trial_seed), int(params.seed), 0x0FE1]))
+    pop = protocol.population
+    devs = draw_deviations(rng=rng, duration_s=n * dt, rate_per_min=params.deviation_rate_per_min,
+                           duration_range=pop.deviation_duration_s, amplitude_range=pop.deviation_amplitude_m)
+    d, dd, env = deviation_signals(devs, t)
+    A, B, b_tot = plant if plant is not None else true_plant(protocol, params)
+    if K_h is None:
+        Q_h, R_h = human_weights(protocol.controller, params.effort_scale)
+        K_h, _ = human_best_response(np.asarray(mode.K_eff), A=A, B=B, Q_h=Q_h, R_h=R_h)
+    D = max(1, int(round(params.delay_s / dt)))
+    pred = params.anticipation * params.delay_s
+    # The slow open-loop signals are computed at the coarse rate and upsampled (linear
+    # interpolation: all of them are low-passed at <= a few Hz; the coarse rate is 100 Hz).
+    M = upsample_factor(dt)
+    hc = M * dt
+    n_c = -(-n // M) + 1
+    idx_c = np.minimum(np.arange(n_c) * M, n - 1)
+    gd_c = target.velocity[idx_c] + dd[idx_c]
+    d_c = d[idx_c]
+    # bandwidth-limited estimate of the aim velocity
+    af = np.exp(-2 * np.pi * params.anticipation_bandwidth_hz * hc)
+    gd_f = _lowpass(gd_c, af)
+    g_hat = target.position[idx_c] + d_c + pred * gd_f
+    # the drive from the (delayed) view of the aim: K_h [g_hat; g'_f] + b_tot g'_f + sat(K_fp d).
+    # K_fp d is the fixture force the operator expects at the offset aim; the operator has felt the
+    # fixture's force limit, so the expected force saturates at safety.max_force_N
+    K_fp = np.asarray(mode.K_eff)[:, :3]
+    comp = _rows_times(d_c, K_fp)
+    cn = np.linalg.norm(comp, axis=1, keepdims=True)
+    comp *= np.minimum(1.0, protocol.safety.max_force_N / np.maximum(cn, 1e-12))
+    drive_c = _rows_times(g_hat, K_h[:, :3]) + _rows_times(gd_f, K_h[:, 3:]) + gd_f * b_tot + comp
+    # remnant: white noise low-passed at 1 Hz, scaled to remnant_N
+    rem = _lowpass(rng.standard_normal((n_c, 3)), np.exp(-2 * np.pi * 1.0 * hc))
+    rem *= params.remnant_N / max(rem.std(), 1e-12)
+    s1 = params.stiffening - 1.0
+    return OperatorTrial(A=A, B=B, K_h=K_h, delay_steps=D, prediction_s=pred,
+                         lag_a=float(np.exp(-dt / max(params.neuromuscular_lag_s, 1e-6))),
+                         motor_noise=params.motor_noise_ratio, factor=M, drive_c=drive_c + rem,
+                         xi_c=rng.standard_normal((n_c, 3)), offset_c=d_c, env=env.astype(np.float32),
+                         k_co=s1 * INTRINSIC_STIFFNESS_N_PER_M, b_co=s1 * params.arm_damping_Ns_per_m,
+                         deviations=devs, sensor_seed=int(rng.integers(0, 2**31 - 1)))
+
+
+def _rows_times(x: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``x @ M.T`` for ``x`` (N, 3) and a 3x3 ``M`` (a contiguous copy keeps numpy on its fast path)."""
+    return x @ np.ascontiguousarray(M.T)
+
+
+def _lowpass(x: np.ndarray, a: float) -> np.ndarray:
+    """First-order low-pass ``y[k] = a y[k-1] + (1 - a) x[k]`` started at ``y[-1] = x[0]`` (no start transient)."""
+    zi = (a * x[0])[None, :]
+    y, _ = lfilter([1 - a], [1, -a], x, axis=0, zi=zi)
+    return y

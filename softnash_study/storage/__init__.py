@@ -1,0 +1,38 @@
+"""Per-participant HDF5 files: crash-safe commits, reading, verification and resume state.
+
+One file per participant (``data/P03.h5``) holds the protocol text as run, the planned
+schedule, one group per trial with its samples and questionnaires, the earlier attempts
+of re-run trials and the experimenter's event log (``docs/data-format.md``).
+
+Modules, by job (each imports only those above it)::
+
+    atomic   the temporary name, fsync of a file and its folder, the writer lock
+    layout   names, required attributes, compression, attribute values; Event, PlannedTrial
+    checks   validation of what a caller asks to write
+    verify   opening for reading, structure checks (verify_file)
+    read     read_participant, session_state (the resume rules)
+    write    create_participant_file, commit_trial, commit_questionnaires, append_events,
+             retire_trial, write_participant
+
+This package re-exports the public names; callers use ``storage.commit_trial`` etc.
+"""
+
+from softnash_study.storage.atomic import lock_path, participant_lock, tmp_path
+from softnash_study.storage.layout import ABORTED_NAME, EVENT_KINDS, Event, PlannedTrial
+from softnash_study.storage.read import ParticipantData, SessionState, StoredTrial, read_participant, session_state
+from softnash_study.storage.verify import verify_file
+from softnash_study.storage.write import (
+    append_events,
+    commit_questionnaires,
+    commit_trial,
+    create_participant_file,
+    retire_trial,
+    write_participant,
+)
+
+__all__ = [
+    "ABORTED_NAME", "EVENT_KINDS", "Event", "ParticipantData", "PlannedTrial", "SessionState", "StoredTrial",
+    "append_events", "commit_questionnaires", "commit_trial", "create_participant_file", "lock_path",
+    "participant_lock", "read_participant", "retire_trial", "session_state", "tmp_path", "verify_file",
+    "write_participant",
+]

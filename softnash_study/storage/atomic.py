@@ -1,0 +1,129 @@
+"""Crash-safe file primitives: the temporary name, fsync of a file and of its folder, and the writer lock.
+
+A commit writes ``<file>.tmp``, fsyncs it, renames it over ``<file>`` (``os.replace``,
+atomic on POSIX) and fsyncs the folder so the rename is durable; writers of one file are
+serialised by ``<file>.lock`` (``fcntl.flock``).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import threading
+import time as _time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator, Union
+
+from softnash_study.errors import StorageError
+
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+def tmp_path(path: PathLike) -> Path:
+    """The ``<file>.tmp`` a commit writes before renaming it over ``<file>``."""
+    p = Path(path)
+    return p.with_name(p.name + ".tmp")
+
+
+def lock_path(path: PathLike) -> Path:
+    """The ``<file>.lock`` that serialises writers of ``<file>``."""
+    p = Path(path)
+    return p.with_name(p.name + ".lock")
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(folder: Path) -> None:
+    flags = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0)
+    fd = os.open(folder, flags)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _unlink_quiet(path: Path) -> None:
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+
+
+_HELD: dict[tuple[str, int], list] = {}
+_HELD_GUARD = threading.Lock()
+
+
+@contextmanager
+def participant_lock(path: PathLike, *, timeout_s: float = 0.0) -> Iterator[None]:
+    """Hold the writer lock of a participant file (``<file>.lock``, ``fcntl.flock``).
+
+    Every commit takes it; a session runner may hold it for a whole session so that a
+    second session of the same participant is refused at once.  Re-entrant within
+    one thread.  Raises :class:`StorageError` when another process (or thread) holds
+    it for longer than ``timeout_s``.  The kernel releases it when the holder dies,
+    so a crash never leaves the file locked; the lock file is removed on release.
+    """
+    path = Path(path)
+    ident = (os.path.abspath(path), threading.get_ident())
+    with _HELD_GUARD:
+        held = _HELD.get(ident)
+        if held is not None:
+            held[1] += 1
+    if held is not None:
+        try:
+            yield
+        finally:
+            with _HELD_GUARD:
+                held[1] -= 1
+        return
+    lp = lock_path(path)
+    deadline = _time.monotonic() + timeout_s
+    while True:
+        try:
+            fd = os.open(lp, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise StorageError(f"{path}: cannot create the lock file {lp.name} ({_one_line(exc)})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            if _time.monotonic() >= deadline:
+                raise StorageError(f"{path}: another process is writing this participant file") from None
+            _time.sleep(0.02)
+            continue
+        # the holder before us may have unlinked the lock file: lock the file the path names
+        st = os.fstat(fd)
+        try:
+            st2 = os.stat(lp)
+        except FileNotFoundError:
+            os.close(fd)
+            continue
+        if (st.st_dev, st.st_ino) != (st2.st_dev, st2.st_ino):
+            os.close(fd)
+            continue
+        break
+    entry = [fd, 1]
+    with _HELD_GUARD:
+        _HELD[ident] = entry
+    try:
+        yield
+    finally:
+        with _HELD_GUARD:
+            entry[1] -= 1
+            if entry[1] == 0:
+                del _HELD[ident]
+                _unlink_quiet(lp)
+                os.close(fd)
