@@ -466,8 +466,14 @@ class LoadedProtocol:
 def canonical_json(protocol: Protocol) -> str:
     """The canonical form hashed by :func:`protocol_sha256`: the validated model (defaults
     filled in) as JSON with sorted keys and no whitespace, so comments, key order and
-    formatting of the YAML do not change the hash, but every effective setting does."""
-    return json.dumps(protocol.model_dump(mode="json"), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    formatting of the YAML do not change the hash, but every effective setting does.
+
+    Settings that are ``None`` (an optional block or file the protocol does not use) are
+    left out: ``None`` is the default of every optional setting, so nothing is lost, and a
+    protocol keeps its hash (and its schedules stay valid) when a later version of the
+    software adds an optional block that the protocol does not use."""
+    data = protocol.model_dump(mode="json", exclude_none=True)
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
 def protocol_sha256(protocol: Protocol) -> str:
