@@ -16,7 +16,7 @@
 # * a metric whose range is within 1e-9 of its largest magnitude is constant: no tests;
 # * cell mean = a participant's mean over their trials of a mode;
 # * RM-ANOVA (afex::aov_ez) on the cell means of the participants with every mode,
-#   with Mauchly's test and the Greenhouse-Geisser and Huynh-Feldt corrections;
+#   with Mauchly's test (afex and stats::mauchly.test) and the GG and HF corrections;
 # * lmer(y ~ mode + (1 | participant), REML) on the trials, mode treatment-coded with
 #   CLASSIC as reference; lmerTest's Satterthwaite df, t and p; Wald z p = 2 pnorm(-|t|);
 #   Holm across the contrasts of a metric for both;
@@ -75,6 +75,9 @@ anova_ref <- function(cells, modes) {
     pa <- s$pval.adjustments
     out$eps_gg <- pa["mode", "GG eps"]; out$p_gg <- pa["mode", "Pr(>F[GG])"]
     out$eps_hf <- pa["mode", "HF eps"]; out$p_hf <- pa["mode", "Pr(>F[HF])"]
+    # the same test with stats::mauchly.test (which car and afex follow)
+    mt <- stats::mauchly.test(lm(cells ~ 1), X = ~1)
+    out$mauchly_W_stats <- unname(mt$statistic); out$mauchly_p_stats <- mt$p.value
   }
   out
 }
