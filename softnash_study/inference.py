@@ -6,7 +6,8 @@
 
 * **cell means**: a participant's mean over their trials of a mode;
 * **descriptives** for every mode with data: mean, Student-t CI over participants and
-  the Cousineau-Morey within-subject CI (:func:`within_subject_ci`);
+  the Cousineau-Morey within-subject CI (:func:`within_subject_ci`; its half-width comes
+  from the participants with every tested mode and is centred on the mode's mean);
 * **structural values**: a mode whose value is fixed by construction (conflict energy and
   NFI of a mode without assistive force, :data:`STRUCTURAL`) stays in the descriptives
   but is left out of every test, with a note;
@@ -115,6 +116,8 @@ def _descriptives(vals, cell, modes, tested, *, metric: str, level: float) -> di
     for m in modes:
         ci = mean_ci(cell[m].to_numpy(), level=level)
         lo, hi, n_ws = ws.get(m, (math.nan, math.nan, 0))
+        half = (hi - lo) / 2  # from the participants with every tested mode, centred on this mode's mean
+        lo, hi = ci.mean - half, ci.mean + half
         desc[m] = {"mean": ci.mean, "sd": ci.sd, "se": ci.se, "lo": ci.lo, "hi": ci.hi, "level": level,
                    "ws_lo": lo, "ws_hi": hi, "ws_n_participants": n_ws, "n_participants": ci.n,
                    "n_trials": int(trials.get(m, 0))}
