@@ -1,4 +1,4 @@
-"""Write tests/data/reference_trials.csv: the fixed dataset of the R reference tests.
+"""Write tests/analysis/data/reference_trials.csv: the fixed dataset of the R reference tests.
 
 11 participants x the paper's 8 modes, one trial per mode, with the awkward cases a
 real study has (run once; the CSV is committed and must not change without
@@ -11,7 +11,7 @@ regenerating the R references with make_reference.R):
 * SoAS is scripted-constant up to float rounding (variance ~1e-31);
 * the residual spread grows with the mode's softness (sphericity is violated).
 
-Run: python tests/reference/make_dataset.py
+Run: python tests/analysis/reference/make_dataset.py
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 from scipy import stats as _st
 
-from softnash_study.stats import greenhouse_geisser_epsilon, holm
+from softnash_study.analysis.stats import greenhouse_geisser_epsilon, holm
 
 
 class Sphericity(NamedTuple):

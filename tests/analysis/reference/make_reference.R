@@ -1,12 +1,12 @@
 #!/usr/bin/env Rscript
 # Reference results of `softnash analyze` computed with R (lme4, lmerTest, afex).
 #
-# For each trial CSV in tests/data (reference_trials.csv, sim12_trials.csv) this
-# writes tests/reference/<name>.json (every number the Python tests compare) and
-# tests/reference/<name>_contrasts.csv (the mixed-model contrasts, for reading).
+# For each trial CSV in tests/analysis/data (reference_trials.csv, sim12_trials.csv) this
+# writes tests/analysis/reference/<name>.json (every number the Python tests compare) and
+# tests/analysis/reference/<name>_contrasts.csv (the mixed-model contrasts, for reading).
 # The tests do not need R; run this where R is installed to regenerate them:
 #
-#   Rscript tests/reference/make_reference.R
+#   Rscript tests/analysis/reference/make_reference.R
 #
 # The analysis rules are those of docs/metrics.md, restated here independently:
 # * metrics rms_mm, conflict_J, nfi, balanced_score, soas, tlx; rows with a missing
@@ -28,7 +28,7 @@ suppressPackageStartupMessages({
 
 args <- commandArgs(trailingOnly = FALSE)
 script <- sub("^--file=", "", args[grep("^--file=", args)])
-here <- if (length(script)) dirname(normalizePath(script)) else "tests/reference"
+here <- if (length(script)) dirname(normalizePath(script)) else "tests/analysis/reference"
 data_dir <- file.path(dirname(here), "data")
 
 MODE_ORDER <- c("CLASSIC", "NASH_0", "NASH_1", "NASH_2", "NASH_3", "NASH_5", "NASH_8", "NONE")
@@ -113,7 +113,7 @@ for (name in c("reference_trials", "sim12_trials")) {
   trials <- read.csv(file.path(data_dir, paste0(name, ".csv")), stringsAsFactors = FALSE)
   res <- list()
   for (metric in METRICS) if (metric %in% names(trials)) res[[metric]] <- metric_ref(trials, metric)
-  doc <- list(source = paste0("tests/data/", name, ".csv"),
+  doc <- list(source = paste0("tests/analysis/data/", name, ".csv"),
               generated_by = sprintf("R %s, lme4 %s, lmerTest %s, afex %s", getRversion(), packageVersion("lme4"),
                                      packageVersion("lmerTest"), packageVersion("afex")),
               reference = REF, metrics = res)

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from scipy import stats as _st
 
-from softnash_study.stats import holm
+from softnash_study.analysis.stats import holm
 
 #: the optimisers of statsmodels' MixedLM.fit that work for this model, all tried
 OPTIMIZERS = ("lbfgs", "bfgs", "cg", "powell", "nm")

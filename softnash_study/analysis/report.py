@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Mapping
 
-from softnash_study.metric_names import BETTER, LABELS, METRICS
+from softnash_study.analysis.metric_names import BETTER, LABELS, METRICS
 
 OMNIBUS = {"p": "the uncorrected F test", "p_gg": "the Greenhouse-Geisser corrected F test",
            "p_hf": "the Huynh-Feldt corrected F test"}

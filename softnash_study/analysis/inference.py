@@ -13,7 +13,7 @@
   but is left out of every test, with a note;
 * **RM-ANOVA** on the participants with every tested mode (others listed), with Mauchly's
   test and the Greenhouse-Geisser and Huynh-Feldt corrections;
-* **mixed model** (:mod:`softnash_study.models`) on all trials of the tested modes;
+* **mixed model** (:mod:`softnash_study.analysis.models`) on all trials of the tested modes;
 * **paired** t tests of each tested mode against the reference with Holm and dz;
 * **lead**: which test the report leads with, and why (:func:`choose_lead`).
 """
@@ -25,9 +25,9 @@ from typing import Any, Mapping
 
 from scipy import stats as _st
 
-from softnash_study.models import is_constant, mixed_model
-from softnash_study.posthoc import corrected_p, paired_tests, sphericity
-from softnash_study.stats import mean_ci, rm_anova
+from softnash_study.analysis.models import is_constant, mixed_model
+from softnash_study.analysis.posthoc import corrected_p, paired_tests, sphericity
+from softnash_study.analysis.stats import mean_ci, rm_anova
 
 #: metric -> mode kinds whose value is fixed by construction (no assistive force: no conflict, NFI undefined)
 STRUCTURAL = {"conflict_J": ("none",), "nfi": ("none",)}

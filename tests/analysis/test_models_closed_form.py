@@ -11,10 +11,10 @@ from scipy import stats as st
 pd = pytest.importorskip("pandas")
 pytest.importorskip("statsmodels")
 
-from softnash_study.inference import within_subject_ci  # noqa: E402
-from softnash_study.models import is_constant, mixed_model  # noqa: E402
-from softnash_study.posthoc import sphericity  # noqa: E402
-from softnash_study.stats import rm_anova  # noqa: E402
+from softnash_study.analysis.inference import within_subject_ci  # noqa: E402
+from softnash_study.analysis.models import is_constant, mixed_model  # noqa: E402
+from softnash_study.analysis.posthoc import sphericity  # noqa: E402
+from softnash_study.analysis.stats import rm_anova  # noqa: E402
 
 MODES = ["CLASSIC", "A", "B", "C"]
 

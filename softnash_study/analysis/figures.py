@@ -16,7 +16,7 @@ from typing import Mapping, NamedTuple, Optional
 
 import numpy as np
 
-from softnash_study.metric_names import BETTER, LABELS, NAMES, SCALES
+from softnash_study.analysis.metric_names import BETTER, LABELS, NAMES, SCALES
 
 #: Okabe & Ito (2008) colour-blind-safe palette
 OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442", "#000000")

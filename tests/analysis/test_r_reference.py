@@ -21,7 +21,7 @@ import pytest
 pd = pytest.importorskip("pandas")
 pytest.importorskip("statsmodels")
 
-from softnash_study.inference import metric_stats  # noqa: E402
+from softnash_study.analysis.inference import metric_stats  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 DATA, REF = HERE / "data", HERE / "reference"
