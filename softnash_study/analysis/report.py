@@ -140,7 +140,7 @@ def _mixed_lines(mx: Mapping) -> list[str]:
         lines.append(f"| {c['mode']} | {_f(c['coef'], 4)} | {_f(c['se'])} | {_f(c['df_satterthwaite'])} | "
                      f"{_f(c['t'])} | {_p(c['p_satterthwaite'])} | {_p(c['p_satterthwaite_holm'])} | {_p(c['p'])} | "
                      f"{_p(c['p_holm'])} |")
-    return lines + ([f"", f"Note: {_sent(mx['note'])}"] if mx.get("note") else [])
+    return lines + (["", f"Note: {_sent(mx['note'])}"] if mx.get("note") else [])
 
 
 def _paired_lines(pt: Mapping) -> list[str]:

@@ -22,6 +22,8 @@ def export_cmd(
                                                      help="Also export aborted (incomplete) trials.")] = False,
     exclude_fades: Annotated[bool, typer.Option("--exclude-fades", help="Compute the metrics without the fade-in "
                                                                         "and fade-out samples.")] = False,
+    allow_mixed: Annotated[bool, typer.Option("--allow-mixed", help="Combine files made with different protocols "
+                                                                    "(adds a protocol_sha256 column).")] = False,
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing CSV, sidecar or sample CSVs "
                                                         "(never an HDF5 file).")] = False,
 ) -> None:
@@ -33,9 +35,11 @@ def export_cmd(
     from softnash_study.analysis.export import export
 
     res = export(data, out=out, samples_dir=samples, include_incomplete=include_incomplete,
-                 exclude_fades=exclude_fades, force=force)
+                 exclude_fades=exclude_fades, allow_mixed=allow_mixed, force=force)
     for s in res.skipped:
         warn(f"skipped {s.path}: {s.reason}")
     typer.echo(f"wrote {res.out} ({res.n_rows} trials from {res.n_files} file(s)) and {res.sidecar}")
+    if res.exclusions:
+        typer.echo(f"note: {len(res.exclusions)} scheduled trial(s) excluded or replaced; listed in {res.sidecar}")
     if samples is not None:
         typer.echo(f"wrote {len(res.sample_files)} sample CSV(s) to {samples}")

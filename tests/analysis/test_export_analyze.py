@@ -128,7 +128,7 @@ def _recompute(raw: dict[str, np.ndarray], *, exclude_fades: bool = False) -> di
 
 
 def _read_csv(path: Path):
-    return pd.read_csv(path, comment="#")
+    return pd.read_csv(path)  # pandas defaults: the first line is the header
 
 
 @pytest.fixture(scope="module")
@@ -152,8 +152,7 @@ def test_export_columns_in_contract_order(exported):
     soas = builtin_questionnaire("soas").item_ids
     tlx = builtin_questionnaire("tlx").item_ids
     expected = ["participant", "trial", "mode", "tau", "complete", "rms_mm", "conflict_J", "assist_Ns", "nfi",
-                "balanced_score", "soas", "tlx", *soas, *tlx, "scripted", "simulated", "device", "seed",
-                "protocol_sha256"]
+                "balanced_score", "soas", "tlx", *soas, *tlx, "scripted", "simulated", "device", "seed"]
     assert list(df.columns) == expected
 
 
@@ -193,16 +192,15 @@ def test_export_questionnaires_items_and_flags(exported, study):
         assert row["tlx"] == pytest.approx(sum(tl) / len(tl))
     assert df["scripted"].all() and not df["simulated"].any()
     assert set(df["device"]) == {"sim"}
-    assert set(df["protocol_sha256"]) == {study["sha256"]}
+    assert "protocol_sha256" not in df.columns  # one protocol: its sha256 is in the sidecar
     assert df.loc[df["mode"] == "NASH_2", "tau"].eq(2.0).all()
     assert df.loc[df["mode"] != "NASH_2", "tau"].isna().all()
 
 
-def test_export_header_comment_and_sidecar(exported, study):
+def test_export_plain_header_and_sidecar(exported, study):
     out = exported["out"]
     first = out.read_text().splitlines()[0]
-    assert first.startswith("# ")
-    assert "BalancedScore" in first and "35" in first and study["sha256"] in first and "softnash-study" in first
+    assert first.split(",") == list(exported["df"].columns) and not first.startswith("#")
     side = json.loads(out.with_suffix(".json").read_text())
     bs = side["balanced_score"]
     assert bs["n_trials"] == 35 and len(bs["trials"]) == 35
@@ -210,6 +208,9 @@ def test_export_header_comment_and_sidecar(exported, study):
     assert side["protocol_sha256"] == [study["sha256"]]
     assert {Path(s["path"]).name for s in side["skipped"]} == {"P98.h5", "notes.h5"}
     assert side["n_participants"] == 12 and side["columns"] == list(exported["df"].columns)
+    # P12's aborted third trial is named, with what happened to it
+    assert [(e["participant"], e["trial"], e["kind"]) for e in side["exclusions"]] == [("P12", 3, "incomplete")]
+    assert side["scripted_answers"] is True and side["simulated_participants"] == []
 
 
 def test_export_include_incomplete_and_exclude_fades(study, tmp_path):
@@ -281,14 +282,18 @@ def test_analyze_writes_stats_report_and_figures(analysed):
     assert "P98.h5" in analysed["res"].stderr
     for metric in ("rms_mm", "conflict_J", "nfi", "balanced_score", "soas", "tlx"):
         m = stats["metrics"][metric]
-        assert set(m["anova"]) >= {"F", "df_num", "df_den", "p", "eps_gg", "p_gg"}
+        assert set(m["anova"]) >= {"F", "df_num", "df_den", "p", "eps_gg", "p_gg", "eps_hf", "p_hf"}
         assert m["mixed"]["reference"] == "CLASSIC"
-        for name in (f"fig_{metric}_by_mode.png", f"fig_{metric}_vs_tau.png"):
-            assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        for stem in (f"fig_{metric}_by_mode", f"fig_{metric}_vs_tau"):
+            assert (out / f"{stem}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+            assert (out / f"{stem}.pdf").read_bytes()[:5] == b"%PDF-"
+            assert b"<svg" in (out / f"{stem}.svg").read_bytes()[:2000]
     report = (out / "report.md").read_text()
     assert "12 participants" in report and "Repeated-measures ANOVA" in report and "Cronbach" in report
-    assert "fig_rms_mm_by_mode.png" in report
-    assert stats["mode_order"] == MODES  # the protocol's order
+    assert "fig_rms_mm_by_mode.png" in report and "Leading test" in report
+    assert "| P12 | 3 | NASH_2 | incomplete |" in report  # the exclusions are listed
+    assert "Simulated" not in report.split("\n\n")[1]
+    assert stats["mode_order"] == MODES  # CLASSIC, SoftNash by tau, NONE
 
 
 def _cell_means(df, metric):
@@ -300,6 +305,8 @@ def test_analyze_anova_equals_an_independent_computation(analysed, metric):
     from statsmodels.stats.anova import AnovaRM
 
     cells = _cell_means(analysed["df"], metric).dropna()  # P12 lacks its 3rd mode
+    if metric == "conflict_J":  # NONE: no assistive force, conflict 0 by construction, not tested
+        cells = cells.drop(columns="NONE")
     assert len(cells) == 11
     long = cells.reset_index().melt(id_vars="participant", var_name="mode", value_name="y")
     ref = AnovaRM(long, depvar="y", subject="participant", within=["mode"]).fit().anova_table.iloc[0]
