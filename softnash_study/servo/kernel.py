@@ -12,6 +12,9 @@ Equations (per batch member ``b``; see servo/step.py)::
     fault: non-finite, or ||p'||^2 > v_max^2        -> F = 0, flag fault
     clip:  ||F_c||^2 > F_max^2                      -> F = F_c F_max / ||F_c|| w[k], flag clipped
     else:                                              F = F_c w[k]
+    passivity (observe/control, per axis i, softnash_study.servo.passivity):
+        E_i <- E_i - F_{k-1,i} (e_{k,i} - e_{k-1,i}),  e = p - q      observer, flag 64 while some E_i < 0
+        control: F_i += s E_i / (e_{k,i} - e_{k-1,i}) where E_i < 0,   s in [0, 1] keeps ||F|| <= F_max, flag 128
 """
 
 from __future__ import annotations
@@ -21,21 +24,34 @@ import math
 import numpy as np
 from numba import njit
 
-from softnash_study.records import FLAG_CLIPPED, FLAG_FAULT
+from softnash_study.records import FLAG_CLIPPED, FLAG_FAULT, FLAG_PASSIVITY_ACTIVE, FLAG_PASSIVITY_NEGATIVE
 
 _CLIPPED = np.uint8(FLAG_CLIPPED)
 _FAULT = np.uint8(FLAG_FAULT)
+_PO_NEG = np.uint8(FLAG_PASSIVITY_NEGATIVE)
+_PC_ON = np.uint8(FLAG_PASSIVITY_ACTIVE)
+
+# rows of the passivity state ``po`` (B, PO_ROWS, 3), per axis (softnash_study.servo.passivity)
+PO_E, PO_E_MIN, PO_E_PREV, PO_P_PREV, PO_F_PREV, PO_FPC_PREV, PO_DISSIPATED, PO_W_DEVICE, PO_FPC_PEAK, PO_DE = range(10)
+PO_ROWS = 10
+#: below this relative displacement over one period (m) the controller adds nothing (no motion, no power)
+PC_MIN_DISPLACEMENT_M = 1e-12
 
 
 @njit(cache=True, nogil=True)
-def servo_kernel(s, G_s, c, fade_k, max_force, max_f2, max_v2, k_uh, record_uh, F, fc, uh, flags, fault):
+def servo_kernel(s, G_s, c, fade_k, max_force, max_f2, max_v2, k_uh, record_uh, F, fc, uh, flags, fault,
+                 pmode, q, k, po):
     """One servo step for every batch member; returns True if any member faulted.
 
     ``s`` (B, 6) measured state; ``G_s`` (B, 3, 6); ``c`` (B, 3) open-loop target term;
     outputs ``F``, ``fc`` (controller output), ``uh`` (B, 3), ``flags`` (B,) uint8, ``fault`` (B,) bool.
+    Passivity: ``pmode`` 0 off, 1 observe, 2 control; ``q`` (B, N, 3) the target path, ``k`` the step,
+    ``po`` (B, PO_ROWS, 3) the observer's state (untouched when off).
     """
     any_fault = False
     for b in range(s.shape[0]):
+        if pmode != 0:
+            passivity_book(b, s, q, k, po)
         n2 = 0.0
         for i in range(3):
             acc = 0.0
@@ -65,7 +81,66 @@ def servo_kernel(s, G_s, c, fade_k, max_force, max_f2, max_v2, k_uh, record_uh, 
                 F[b, i] = fc[b, i] * fade_k
             flags[b] = 0
             fault[b] = False
+        if pmode != 0:
+            passivity_act(b, pmode, F, max_force, max_f2, fault[b], flags, po)
     return any_fault
+
+
+@njit(cache=True, nogil=True)
+def passivity_book(b, s, q, k, po):
+    """Book the last period: the force held over it did ``F_{k-1,i} (e_{k,i} - e_{k-1,i})`` of work on the
+    handle relative to the target (``E`` counts what flowed into the fixture's port, the opposite sign), the
+    controller's share of it, and ``F_{k-1,i} (p_{k,i} - p_{k-1,i})`` at the device's port."""
+    for i in range(3):
+        p = s[b, i]
+        e = p - q[b, k, i]
+        de = e - po[b, PO_E_PREV, i]
+        f = po[b, PO_F_PREV, i]
+        po[b, PO_E, i] -= f * de
+        po[b, PO_DISSIPATED, i] -= po[b, PO_FPC_PREV, i] * de
+        po[b, PO_W_DEVICE, i] += f * (p - po[b, PO_P_PREV, i])
+        if po[b, PO_E, i] < po[b, PO_E_MIN, i]:
+            po[b, PO_E_MIN, i] = po[b, PO_E, i]
+        po[b, PO_DE, i] = de  # for passivity_act: the last period's displacement relative to the target
+        po[b, PO_E_PREV, i] = e
+        po[b, PO_P_PREV, i] = p
+
+
+@njit(cache=True, nogil=True)
+def passivity_act(b, pmode, F, max_force, max_f2, faulted, flags, po):
+    """Flag a negative observer; in control add ``F_pc,i = E_i / de_i`` on the axes with ``E_i < 0`` (the
+    damping ``alpha_i = -E_i / (T v_i^2)`` times ``-v_i``, with ``v_i = de_i / T``), scaled by the largest
+    ``s <= 1`` that keeps ``||F + s F_pc|| <= F_max``.  Remembers the force sent for the next booking."""
+    neg = False
+    a = 0.0
+    fd = 0.0
+    for i in range(3):
+        de = po[b, PO_DE, i]
+        d = 0.0
+        if po[b, PO_E, i] < 0.0:
+            neg = True
+            if pmode == 2 and not faulted and abs(de) > PC_MIN_DISPLACEMENT_M:
+                d = po[b, PO_E, i] / de
+        po[b, PO_FPC_PREV, i] = d
+        a += d * d
+        fd += F[b, i] * d
+    if neg:
+        flags[b] |= _PO_NEG
+    if a > 0.0:
+        f2 = F[b, 0] * F[b, 0] + F[b, 1] * F[b, 1] + F[b, 2] * F[b, 2]
+        scale = 1.0
+        if f2 + 2.0 * fd + a > max_f2:  # the largest s in [0, 1] with ||F + s d|| = F_max
+            scale = (-fd + math.sqrt(max(fd * fd - a * (f2 - max_f2), 0.0))) / a
+            scale = min(1.0, max(0.0, scale))
+        for i in range(3):
+            d = scale * po[b, PO_FPC_PREV, i]
+            po[b, PO_FPC_PREV, i] = d
+            F[b, i] += d
+            if abs(d) > po[b, PO_FPC_PEAK, i]:
+                po[b, PO_FPC_PEAK, i] = abs(d)
+        flags[b] |= _PC_ON
+    for i in range(3):
+        po[b, PO_F_PREV, i] = F[b, i]
 
 
 

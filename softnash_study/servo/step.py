@@ -14,6 +14,8 @@ then the safety layer (shared by all backends)::
     F      = F_c * min(1, F_max / ||F_c||)                              (clip, flag 'clipped')
     F      = w[k] F                                                     (fade envelope, flag 'fading')
     late   -> F = 0                                                     (watchdog, flag 'late')
+    passivity (observe/control): the fixture's energy per axis, flags 64/128, control adds damping
+                                                                        (servo/passivity.py, docs/controller.md 10)
 
 ``w[k]`` is a raised cosine rising over ``fade_in_s`` and falling over
 ``fade_out_s`` (:func:`fade_envelope`): continuous, zero at the first sample, no
@@ -28,7 +30,8 @@ from __future__ import annotations
 import numpy as np
 
 from softnash_study.records import FLAG_FADING, FLAG_LATE
-from softnash_study.servo.kernel import servo_kernel, target_term_kernel
+from softnash_study.servo.kernel import PO_F_PREV, PO_FPC_PREV, servo_kernel, target_term_kernel
+from softnash_study.servo.passivity import new_state, passivity_mode, trial_attrs
 
 
 def fade_envelope(n_samples: int, dt: float, fade_in_s: float, fade_out_s: float) -> np.ndarray:
@@ -82,6 +85,8 @@ class ServoStep:
     record_human_command
         Compute ``u_h = k_uh p'`` every step into :attr:`human_command` (the simulator
         recomputes it from the recorded velocity instead).
+    passivity
+        ``safety.passivity``: ``off``, ``observe`` or ``control`` (state in :attr:`po`).
 
     Notes
     -----
@@ -95,7 +100,8 @@ class ServoStep:
 
     def __init__(self, *, G: np.ndarray, k_uh: np.ndarray, target: np.ndarray, target_velocity: np.ndarray,
                  max_force_N: float, max_velocity_m_s: float, fade: np.ndarray, fade_in_samples: int,
-                 fade_out_samples: int, record_human_command: bool = True, chunk: int | None = None):
+                 fade_out_samples: int, record_human_command: bool = True, chunk: int | None = None,
+                 passivity: str = "off"):
         G = np.ascontiguousarray(G, dtype=float)
         if G.ndim != 3 or G.shape[1:] != (3, 9):
             raise ValueError(f"G: expected (B, 3, 9) but found {G.shape}")
@@ -138,6 +144,9 @@ class ServoStep:
         self.flags = np.zeros(B, dtype=np.uint8)
         self.fault = np.zeros(B, dtype=bool)
         self.any_fault = False  # True from the first step with a fault in any trial
+        self.passivity = passivity
+        self.pmode = passivity_mode(passivity)
+        self.po = new_state(B)
 
     @classmethod
     def for_protocol(cls, protocol, *, G: np.ndarray, k_uh, target: np.ndarray, target_velocity: np.ndarray,
@@ -148,7 +157,11 @@ class ServoStep:
         return cls(G=G, k_uh=k_uh, target=target, target_velocity=target_velocity, max_force_N=safety.max_force_N,
                    max_velocity_m_s=safety.max_velocity_m_s, fade=fade_envelope(n, tr.dt, tr.fade_in_s, tr.fade_out_s),
                    fade_in_samples=int(round(tr.fade_in_s / tr.dt)), fade_out_samples=int(round(tr.fade_out_s / tr.dt)),
-                   record_human_command=record_human_command)
+                   record_human_command=record_human_command, passivity=safety.passivity)
+
+    def passivity_attrs(self, b: int, flags: np.ndarray) -> dict:
+        """Trial attributes of the passivity observer of member ``b`` (``flags``: its recorded flags)."""
+        return trial_attrs(self.passivity, self.po[b], flags)
 
     def _target_term(self, k: int) -> None:
         """``c[j] = G_e [q; q']`` for the chunk starting at ``k``."""
@@ -172,14 +185,18 @@ class ServoStep:
             j = 0
         if servo_kernel(s, self.G_s, self._c[j], self.fade[k], self.max_force, self.max_f2, self.max_v2,
                         self.k_uh_1d, self.record_human_command, self.force, self.force_command, self.human_command,
-                        self.flags, self.fault):
+                        self.flags, self.fault, self.pmode, self.q, k, self.po):
             self.any_fault = True
-        if late is not False:  # watchdog: a late step gets zero force
+        if late is not False:  # watchdog: a late step gets zero force (and the observer books none)
             F = self.force
             if late is True:
                 F[:] = 0.0
+                self.po[:, PO_F_PREV] = 0.0
+                self.po[:, PO_FPC_PREV] = 0.0
                 self.flags |= FLAG_LATE
             else:
                 F[late] = 0.0
+                self.po[late, PO_F_PREV] = 0.0
+                self.po[late, PO_FPC_PREV] = 0.0
                 self.flags[late] |= FLAG_LATE
         return self.force

@@ -133,7 +133,8 @@ def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath
     summary = timing_summary(samples["timestamps"], (samples["flags"] & FLAG_LATE) != 0)
     attrs = {"abort_reason": abort, "n_samples_planned": n, "realtime": bool(realtime),
              "reanchors": 0 if pacer is None else pacer.reanchors, **summary.as_attrs(),
-             **{f"rt_{k}": ("" if v is None else v) for k, v in applied.items()}}
+             **{f"rt_{k}": ("" if v is None else v) for k, v in applied.items()},
+             **servo.passivity_attrs(0, samples["flags"])}
     record = TrialRecord(trial_index=trial_index, mode=mode.name, kind=mode.kind,
                          tau=math.nan if mode.tau is None else mode.tau, seed=seed, complete=(m == n and not abort),
                          started=started, ended=ended, sample_rate_hz=tr.sample_rate_hz, samples=samples, attrs=attrs)

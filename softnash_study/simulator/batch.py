@@ -130,7 +130,7 @@ def simulate_batch(protocol: Protocol, specs: Sequence[TrialSpec], *, gains: Opt
                   world.xu, world._m, world.state, servo.G_s, servo.fade, servo.max_force, servo.max_f2, servo.max_v2,
                   servo.k_uh_1d, servo.force, servo.force_command, servo.human_command, step_flags, servo.fault,
                   servo.base_flags, world.env, world.any_env, world.K_co, world.AB, world.human_force_hist, force,
-                  force_cmd, flags, Q, sums)
+                  force_cmd, flags, Q, sums, servo.pmode, servo.po)
         if progress is not None and k1 == next_report:
             progress(progress_every * B)
         if k1 >= next_report:
@@ -170,6 +170,7 @@ def simulate_batch(protocol: Protocol, specs: Sequence[TrialSpec], *, gains: Opt
             "deviation_durations_s": np.array([d.duration_s for d in op.deviations]),
             "human_K_h": np.asarray(op.K_h),
             **params_cache[s.participant_seed].as_attrs(),
+            **servo.passivity_attrs(b, flags[:m, b]),
         }
         if summaries is not None:
             if m == n:  # the loop's own sums over the samples as recorded
