@@ -159,6 +159,8 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                              "trials complete); nothing was changed")
         planned = [(t.mode, t.seed) for t in state.planned]
         check_resume(path, pid, loaded, opts.schedule, backend, planned)
+        refuse_active_modes(gains, p, [t.mode for t in state.planned if t.index not in state.complete],
+                            hardware=hardware, ui=ui)
         ui.experimenter(f"resuming {pid}: {len(state.complete)} of {len(planned)} trials complete")
         storage.append_events(path, [storage.Event(now_iso(), "resume_session", None, f"device {backend}")])
         to_run = [t.index for t in state.planned if t.index not in state.complete]
@@ -168,6 +170,7 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
         planned, meta = resolve_schedule(loaded, pid, opts.schedule, opts.schedules_dir, ui.experimenter,
                                          blind=ui.blind)
         to_run, to_ask = list(range(1, len(planned) + 1)), []
+        refuse_active_modes(gains, p, [mode for mode, _ in planned], hardware=hardware, ui=ui)
         # the file is created only once the device and the display are open: a session that cannot
         # start leaves nothing behind
         new_file = meta
@@ -281,6 +284,8 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                     rec = outcome.record
                     rec.attrs["device_backend"] = backend
                     rec.attrs["simulated"] = simulated
+                    rec.attrs["released_stylus_grows"] = bool(mg.release.grows)  # the worst case of `gains`
+                    rec.attrs["allow_active_modes"] = bool(p.safety.allow_active_modes)
                     if display is not None:
                         display.show_message("Trial complete" if rec.complete else "Trial stopped")
                     rms, conf = _metrics_line(rec)
@@ -333,6 +338,21 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
     if result.finished:
         ui.participant("\nThank you, the session is complete.")
     return result
+
+
+def refuse_active_modes(gains, p, modes: list[str], *, hardware: bool, ui: SessionUI) -> None:
+    """A hardware session refuses modes whose fixture puts energy into a released, undamped stylus
+    (``StudyGains.active_modes``) unless the protocol sets ``safety.allow_active_modes: true``."""
+    active = [m for m in gains.active_modes if m in set(modes)]
+    if not active or not hardware:
+        return
+    names = ", ".join(active)
+    if not p.safety.allow_active_modes:
+        raise InputError(f"{names}: puts energy into a released stylus with zero device damping (see `softnash "
+                         "gains`); a hardware run needs safety.allow_active_modes: true in the protocol, after a "
+                         "release test (`softnash device check --release-test MODE`); nothing was written")
+    ui.experimenter(f"warning: {names} would drive a released stylus with zero device damping; running it because "
+                    "the protocol sets safety.allow_active_modes: true")
 
 
 def _start_display(opts: SessionOptions, p, hardware: bool, ui: SessionUI):
