@@ -340,12 +340,18 @@ class Safety(_Model):
     watchdog_late_s: float = Field(
         0.005, gt=0, description="A servo step later than this beyond its deadline is sent zero force and marked, s."
     )
-    passivity: Literal["off", "observe", "control"] = Field(
-        "observe", description="Time-domain passivity (docs/controller.md): off; observe (record the fixture's energy, "
-        "flag samples where it gave out more than it took in); control (also add the damping that dissipates the excess).")
-    allow_active_modes: bool = Field(
-        False, description="Let a hardware run use a mode that puts energy into a released stylus with zero device "
-        "damping (`softnash gains`); refused otherwise.")
+    passivity: Optional[Literal["off", "observe", "control"]] = Field(
+        None, description="Time-domain passivity (docs/controller.md): off; observe (record the fixture's energy, "
+        "flag samples where it gave out more than it took in); control (also add the damping that dissipates the "
+        "excess). null (the default): observe.")
+    allow_active_modes: Optional[bool] = Field(
+        None, description="true lets a hardware run use a mode that puts energy into a released stylus with zero "
+        "device damping (`softnash gains`); null or false: refused.")
+
+    @property
+    def passivity_mode(self) -> str:
+        """``passivity`` with its default filled in (``observe``)."""
+        return self.passivity or "observe"
 
 
 class Target(_Model):

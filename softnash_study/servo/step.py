@@ -157,7 +157,7 @@ class ServoStep:
         return cls(G=G, k_uh=k_uh, target=target, target_velocity=target_velocity, max_force_N=safety.max_force_N,
                    max_velocity_m_s=safety.max_velocity_m_s, fade=fade_envelope(n, tr.dt, tr.fade_in_s, tr.fade_out_s),
                    fade_in_samples=int(round(tr.fade_in_s / tr.dt)), fade_out_samples=int(round(tr.fade_out_s / tr.dt)),
-                   record_human_command=record_human_command, passivity=safety.passivity)
+                   record_human_command=record_human_command, passivity=safety.passivity_mode)
 
     def passivity_attrs(self, b: int, flags: np.ndarray) -> dict:
         """Trial attributes of the passivity observer of member ``b`` (``flags``: its recorded flags)."""
