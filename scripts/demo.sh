@@ -19,5 +19,5 @@ cat <<MSG
 The session is in data/$id.h5 (folder $(pwd)/data).
 To look at it, put softnash on your PATH (this shell only), then export its trials:
     . .venv/bin/activate
-    softnash export data/$id.h5 --out $id.csv     # one row per trial: mode, RMS error, conflict, SoAS, TLX
+    softnash export data/$id.h5 --out out/$id.csv   # one CSV row per trial: mode, RMS error, conflict, SoAS, TLX
 MSG

@@ -82,6 +82,7 @@ create_venv() {
     if ! out=$("$PY" -m venv "$VENV" 2>&1); then
         rm -rf "$VENV"
         last=$(printf '%s\n' "$out" | grep -v '^[[:space:]]*$' | tail -n 1)
+        last=${last#Error: }
         die "'$PY -m venv' failed ($last): $venv_hint"
     fi
 }
@@ -89,7 +90,7 @@ create_venv() {
 install_project() {
     log=$VENV/pip-install.log
     rm -f "$STAMP"
-    echo "Installing softnash-study with all extras into .venv (pip install -e \".[all]\"; only when pyproject.toml changes; pip's output goes to $log)..." >&2
+    echo "Installing softnash-study with all extras into .venv (pip install -e \".[all]\"; again only when pyproject.toml changes; log: $log)..." >&2
     start=$(date +%s)
     if ! "$VENV_PY" -m pip install -e ".[all]" >"$log" 2>&1; then
         if grep -q -E 'NewConnectionError|ConnectTimeoutError|ReadTimeoutError|Connection refused|Network is unreachable|Temporary failure in name resolution|Name or service not known|ProxyError|SSLError|Max retries exceeded' "$log"; then
