@@ -16,7 +16,8 @@ die() {
     exit 1
 }
 
-cd "$(dirname "$0")/.." || die "cannot enter the repository folder"
+cd "$(dirname "$0")/.." && [ -f scripts/venv.sh ] && [ -f pyproject.toml ] ||
+    die "run scripts/demo.sh or scripts/test.sh of a softnash-study checkout (scripts/venv.sh is only sourced by them)"
 VENV=.venv
 VENV_PY=$VENV/bin/python
 STAMP=$VENV/.softnash-setup
