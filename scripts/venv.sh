@@ -26,7 +26,10 @@ PY=${PYTHON:-python3}
 
 # The X.Y.Z version of interpreter $1, or nothing if it does not run.
 py_version() {
-    "$1" -c 'import sys; print("%d.%d.%d" % sys.version_info[:3])' 2>/dev/null
+    _v=$("$1" -c 'import sys; print("%d.%d.%d" % sys.version_info[:3])' 2>/dev/null)
+    case $_v in
+        [0-9]*.[0-9]*.[0-9]*) printf '%s\n' "$_v" ;;
+    esac
 }
 
 # True if version $1 (X.Y.Z) is at least SOFTNASH_MIN_PYTHON.
@@ -48,11 +51,14 @@ up_to_date() {
 # One set-up at a time: wait for another one (scripts/demo.sh and scripts/test.sh
 # started together) instead of installing twice into the same .venv.
 take_lock() {
+    said=
     while ! mkdir "$LOCK" 2>/dev/null; do
         pid=$(cat "$LOCK/pid" 2>/dev/null)
+        [ -n "$pid" ] || { sleep 1; pid=$(cat "$LOCK/pid" 2>/dev/null); }   # just taken: its pid comes next
         if [ -n "$pid" ] && kill -0 "$pid" 2>/dev/null; then
-            echo "Waiting for another set-up of .venv (process $pid) to finish..." >&2
-            sleep 3
+            [ -n "$said" ] || echo "Waiting for another set-up of .venv (process $pid) to finish..." >&2
+            said=1
+            sleep 2
         else
             rm -rf "$LOCK"   # left behind by a set-up that was killed
         fi
@@ -93,7 +99,7 @@ install_project() {
     rm -f "$STAMP"
     echo "Installing softnash-study with all extras into .venv (pip install -e \".[all]\"; again only when pyproject.toml changes; log: $log)..." >&2
     start=$(date +%s)
-    if ! "$VENV_PY" -m pip install -e ".[all]" >"$log" 2>&1; then
+    if ! PIP_USER=0 "$VENV_PY" -m pip install -e ".[all]" >"$log" 2>&1; then
         if grep -q -E 'NewConnectionError|ConnectTimeoutError|ReadTimeoutError|Connection refused|Network is unreachable|Temporary failure in name resolution|Name or service not known|ProxyError|SSLError|Max retries exceeded' "$log"; then
             die "pip could not reach the package index (${PIP_INDEX_URL:-https://pypi.org/simple}): connect to the network (or set HTTPS_PROXY or PIP_INDEX_URL), then run this again"
         fi

@@ -178,7 +178,8 @@ def fake_venv(repo: Path, tmp_path: Path) -> Path:
         (site / name).mkdir()
         (site / name / "__init__.py").write_text("")
         code = rec.format(name=name) + ("import os\nsys.exit(int(os.environ.get('FAKE_PYTEST_RC', '0')))\n"
-                                        if name == "pytest" else "")
+                                        if name == "pytest" else
+                                        "import os, time\ntime.sleep(float(os.environ.get('FAKE_PIP_S', '0')))\n")
         (site / name / "__main__.py").write_text(code)
     sn = repo / ".venv" / "bin" / "softnash"
     sn.write_text(f"#!{repo / '.venv' / 'bin' / 'python'}\n" + rec.format(name="softnash"))
@@ -219,6 +220,19 @@ def test_second_call_does_not_reinstall(repo: Path, tmp_path: Path, fake_venv: P
     assert len(installs(fake_venv)) == 2
     assert run(repo, "scripts/test.sh", path).returncode == 0
     assert len(installs(fake_venv)) == 2
+
+
+def test_concurrent_setups_install_once(repo: Path, tmp_path: Path, fake_venv: Path) -> None:
+    """scripts/demo.sh and scripts/test.sh started together: one installs, the other waits for it."""
+    path = no_python_path(tmp_path)
+    env = {"PATH": path, "HOME": str(tmp_path), "FAKE_PIP_S": "2"}
+    procs = [subprocess.Popen([repo / s], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for s in ("scripts/test.sh", "scripts/demo.sh")]
+    outs = [p.communicate(timeout=60) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    assert len(installs(fake_venv)) == 1
+    assert sum("Waiting for another set-up" in err for _, err in outs) == 1
+    assert not (repo / ".venv-setup.lock").exists()
 
 
 def test_failing_tests_fail_ci(repo: Path, tmp_path: Path, fake_venv: Path) -> None:
