@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 BASE_PYTHON = Path(os.path.realpath(sys._base_executable))
 STDLIB = Path(os.__file__).resolve().parent
 MM = f"{sys.version_info[0]}.{sys.version_info[1]}"
