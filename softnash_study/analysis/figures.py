@@ -116,7 +116,11 @@ def plot_by_mode(ms: Mapping, metric: str, out_dir: Path, *, interval: str = "wi
            f"(n = {n_all} participants, {ms.get('n_trials', 0)} trials).")
     if untested and interval == "within":
         cap += f" {', '.join(untested)}: value fixed by construction, no interval and no test."
-    return Figure(stem, files, cap + simulated)
+    return Figure(stem, files, cap + _constant_note(ms) + simulated)
+
+
+def _constant_note(ms: Mapping) -> str:
+    return " The values do not vary (e.g. scripted answers): no test." if ms.get("constant") else ""
 
 
 def plot_vs_tau(ms: Mapping, metric: str, out_dir: Path, *, mode_kind: Mapping[str, str],
@@ -143,19 +147,20 @@ def plot_vs_tau(ms: Mapping, metric: str, out_dir: Path, *, mode_kind: Mapping[s
         colour, ls = styles[mode_kind[m]]
         ax.axhline(_num(d[m]["mean"]), ls=ls, color=colour, lw=1.2, label=m)
     ax.set_xlim(min(tau.min(), 0.0) - 0.4, tau.max() + 0.4)
-    ax.set_xticks(tau, [f"{t:g}" for t in tau])
+    ticks = sorted({0.0, *tau.tolist()})  # the axis starts at tau = 0 (hard Nash): proportional spacing
+    ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
     ax.set_xlabel("Softness τ (dimensionless)")
     ax.set_ylabel(LABELS[metric])
     _bound_axis(ax, metric)
     ax.grid(alpha=0.3, lw=0.5)
-    ax.legend(fontsize=7, frameon=False, loc="best")
+    ax.legend(fontsize=7, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=len(refs) + 1)
     stem = f"fig_{metric}_vs_tau"
     files = _save(fig, out_dir, stem)
     plt.close(fig)
     cap = (f"{LABELS[metric]} of the Soft-Nash modes against the softness τ ({BETTER[metric]} is better): mean "
            f"of the participants' cell means, {interval_text(ms, interval, level)}; horizontal lines: mean of "
            f"{' and '.join(refs) or 'no reference mode'} (n = {ms.get('n_participants', 0)} participants).")
-    return Figure(stem, files, cap + simulated)
+    return Figure(stem, files, cap + _constant_note(ms) + simulated)
 
 
 def figures_markdown(figs: Mapping[str, list[Figure]], *, title: str) -> str:

@@ -72,7 +72,7 @@ def anova_block(complete, modes: list[str]) -> dict[str, Any]:
         a.update(mauchly_W=sph.mauchly_W, mauchly_p=sph.mauchly_p, eps_gg=sph.eps_gg,
                  p_gg=corrected_p(res.F, res.df_num, res.df_den, sph.eps_gg), eps_hf=sph.eps_hf,
                  p_hf=corrected_p(res.F, res.df_num, res.df_den, sph.eps_hf))
-        if sph.note and math.isfinite(res.F):
+        if sph.note and math.isfinite(res.F) and res.n_conditions > 2:  # two modes: spherical, nothing to say
             notes.append(sph.note)
     if notes:
         a["note"] = "; ".join(notes)
@@ -94,7 +94,7 @@ def choose_lead(anova: Mapping[str, Any], mixed: Mapping[str, Any]) -> dict[str,
         c.get("df_satterthwaite") is not None and math.isfinite(c["df_satterthwaite"]) for c in mixed["contrasts"])
     if anova.get("n_modes") == 2:
         return {"omnibus": "p", "post_hoc": "mixed" if has_mixed else "paired",
-                "reason": "two modes: sphericity holds trivially"}
+                "reason": "with two modes sphericity holds trivially"}
     if mp is not None and math.isfinite(mp) and mp >= SPHERICITY_ALPHA:
         return {"omnibus": "p", "post_hoc": "mixed" if has_mixed else "paired",
                 "reason": f"Mauchly's test does not reject sphericity (p = {mp:.3g})"}
