@@ -344,14 +344,27 @@ class Safety(_Model):
         None, description="Time-domain passivity (docs/controller.md): off; observe (record the fixture's energy, "
         "flag samples where it gave out more than it took in); control (also add the damping that dissipates the "
         "excess). null (the default): observe.")
+    passivity_damping_max_Ns_per_m: Optional[float] = Field(
+        None, gt=0, description="Largest damping the passivity controller adds, N s/m (null: 10).")
     allow_active_modes: Optional[bool] = Field(
         None, description="true lets a hardware run use a mode that puts energy into a released stylus with zero "
         "device damping (`softnash gains`); null or false: refused.")
+
+    @field_validator("passivity", mode="before")
+    @classmethod
+    def _yaml_off(cls, v):
+        """An unquoted ``off`` is YAML 1.1's false: it means ``off`` here."""
+        return "off" if v is False else v
 
     @property
     def passivity_mode(self) -> str:
         """``passivity`` with its default filled in (``observe``)."""
         return self.passivity or "observe"
+
+    @property
+    def passivity_max_damping(self) -> float:
+        """``passivity_damping_max_Ns_per_m`` with its default filled in (10 N s/m)."""
+        return self.passivity_damping_max_Ns_per_m or 10.0
 
 
 class Target(_Model):

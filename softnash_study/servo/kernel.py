@@ -14,7 +14,8 @@ Equations (per batch member ``b``; see servo/step.py)::
     else:                                              F = F_c w[k]
     passivity (observe/control, per axis i, softnash_study.servo.passivity):
         E_i <- E_i - F_{k-1,i} (e_{k,i} - e_{k-1,i}),  e = p - q      observer, flag 64 while some E_i < 0
-        control: F_i += s E_i / (e_{k,i} - e_{k-1,i}) where E_i < 0,   s in [0, 1] keeps ||F|| <= F_max, flag 128
+        control: F_i -= s min(-E_i / (T v_i^2), alpha_max) v_i where E_i < 0, v = p' - q' measured,
+                 s in [0, 1] keeps ||F|| <= F_max, flag 128
 """
 
 from __future__ import annotations
@@ -32,21 +33,22 @@ _PO_NEG = np.uint8(FLAG_PASSIVITY_NEGATIVE)
 _PC_ON = np.uint8(FLAG_PASSIVITY_ACTIVE)
 
 # rows of the passivity state ``po`` (B, PO_ROWS, 3), per axis (softnash_study.servo.passivity)
-PO_E, PO_E_MIN, PO_E_PREV, PO_P_PREV, PO_F_PREV, PO_FPC_PREV, PO_DISSIPATED, PO_W_DEVICE, PO_FPC_PEAK, PO_DE = range(10)
-PO_ROWS = 10
-#: below this relative displacement over one period (m) the controller adds nothing (no motion, no power)
-PC_MIN_DISPLACEMENT_M = 1e-12
+PO_E, PO_E_MIN, PO_E_PREV, PO_P_PREV, PO_F_PREV, PO_FPC_PREV, PO_DISSIPATED, PO_W_DEVICE, PO_FPC_PEAK = range(9)
+PO_ROWS = 9
+#: below this relative speed (m/s) the controller adds nothing (no motion, no power)
+PC_MIN_SPEED_M_S = 1e-9
 
 
 @njit(cache=True, nogil=True)
 def servo_kernel(s, G_s, c, fade_k, max_force, max_f2, max_v2, k_uh, record_uh, F, fc, uh, flags, fault,
-                 pmode, q, k, po):
+                 pmode, q, qd, k, po, pc):
     """One servo step for every batch member; returns True if any member faulted.
 
     ``s`` (B, 6) measured state; ``G_s`` (B, 3, 6); ``c`` (B, 3) open-loop target term;
     outputs ``F``, ``fc`` (controller output), ``uh`` (B, 3), ``flags`` (B,) uint8, ``fault`` (B,) bool.
-    Passivity: ``pmode`` 0 off, 1 observe, 2 control; ``q`` (B, N, 3) the target path, ``k`` the step,
-    ``po`` (B, PO_ROWS, 3) the observer's state (untouched when off).
+    Passivity: ``pmode`` 0 off, 1 observe, 2 control; ``q``, ``qd`` (B, N, 3) the target path and its
+    velocity, ``k`` the step, ``po`` (B, PO_ROWS, 3) the observer's state (untouched when off), ``pc``
+    ``[T, alpha_max]`` (the servo period, the controller's largest damping).
     """
     any_fault = False
     for b in range(s.shape[0]):
@@ -82,7 +84,7 @@ def servo_kernel(s, G_s, c, fade_k, max_force, max_f2, max_v2, k_uh, record_uh, 
             flags[b] = 0
             fault[b] = False
         if pmode != 0:
-            passivity_act(b, pmode, F, max_force, max_f2, fault[b], flags, po)
+            passivity_act(b, pmode, s, qd, k, F, max_f2, fault[b], flags, po, pc)
     return any_fault
 
 
@@ -101,26 +103,29 @@ def passivity_book(b, s, q, k, po):
         po[b, PO_W_DEVICE, i] += f * (p - po[b, PO_P_PREV, i])
         if po[b, PO_E, i] < po[b, PO_E_MIN, i]:
             po[b, PO_E_MIN, i] = po[b, PO_E, i]
-        po[b, PO_DE, i] = de  # for passivity_act: the last period's displacement relative to the target
         po[b, PO_E_PREV, i] = e
         po[b, PO_P_PREV, i] = p
 
 
 @njit(cache=True, nogil=True)
-def passivity_act(b, pmode, F, max_force, max_f2, faulted, flags, po):
-    """Flag a negative observer; in control add ``F_pc,i = E_i / de_i`` on the axes with ``E_i < 0`` (the
-    damping ``alpha_i = -E_i / (T v_i^2)`` times ``-v_i``, with ``v_i = de_i / T``), scaled by the largest
-    ``s <= 1`` that keeps ``||F + s F_pc|| <= F_max``.  Remembers the force sent for the next booking."""
+def passivity_act(b, pmode, s, qd, k, F, max_f2, faulted, flags, po, pc):
+    """Flag a negative observer; in control add ``F_pc,i = -alpha_i v_i`` on the axes with ``E_i < 0``: the
+    damping ``alpha_i = min(-E_i / (T v_i^2), alpha_max)`` on the measured velocity relative to the target
+    ``v = p' - q'``, scaled by the largest ``s <= 1`` that keeps ``||F + s F_pc|| <= F_max``.  Remembers the
+    force sent for the next booking."""
     neg = False
     a = 0.0
     fd = 0.0
     for i in range(3):
-        de = po[b, PO_DE, i]
         d = 0.0
         if po[b, PO_E, i] < 0.0:
             neg = True
-            if pmode == 2 and not faulted and abs(de) > PC_MIN_DISPLACEMENT_M:
-                d = po[b, PO_E, i] / de
+            v = s[b, 3 + i] - qd[b, k, i]
+            if pmode == 2 and not faulted and abs(v) > PC_MIN_SPEED_M_S:
+                alpha = -po[b, PO_E, i] / (pc[0] * v * v)
+                if alpha > pc[1]:
+                    alpha = pc[1]
+                d = -alpha * v
         po[b, PO_FPC_PREV, i] = d
         a += d * d
         fd += F[b, i] * d

@@ -85,8 +85,9 @@ class ServoStep:
     record_human_command
         Compute ``u_h = k_uh p'`` every step into :attr:`human_command` (the simulator
         recomputes it from the recorded velocity instead).
-    passivity
-        ``safety.passivity``: ``off``, ``observe`` or ``control`` (state in :attr:`po`).
+    passivity, dt, passivity_max_damping
+        ``safety.passivity``: ``off``, ``observe`` or ``control`` (state in :attr:`po`); the servo
+        period and the controller's largest damping, N s/m (``control`` only).
 
     Notes
     -----
@@ -101,7 +102,7 @@ class ServoStep:
     def __init__(self, *, G: np.ndarray, k_uh: np.ndarray, target: np.ndarray, target_velocity: np.ndarray,
                  max_force_N: float, max_velocity_m_s: float, fade: np.ndarray, fade_in_samples: int,
                  fade_out_samples: int, record_human_command: bool = True, chunk: int | None = None,
-                 passivity: str = "off"):
+                 passivity: str = "off", dt: float = 1e-3, passivity_max_damping: float = 0.0):
         G = np.ascontiguousarray(G, dtype=float)
         if G.ndim != 3 or G.shape[1:] != (3, 9):
             raise ValueError(f"G: expected (B, 3, 9) but found {G.shape}")
@@ -147,6 +148,7 @@ class ServoStep:
         self.passivity = passivity
         self.pmode = passivity_mode(passivity)
         self.po = new_state(B)
+        self.pc = np.array([float(dt), float(passivity_max_damping)])  # the controller's [T, alpha_max]
 
     @classmethod
     def for_protocol(cls, protocol, *, G: np.ndarray, k_uh, target: np.ndarray, target_velocity: np.ndarray,
@@ -157,7 +159,8 @@ class ServoStep:
         return cls(G=G, k_uh=k_uh, target=target, target_velocity=target_velocity, max_force_N=safety.max_force_N,
                    max_velocity_m_s=safety.max_velocity_m_s, fade=fade_envelope(n, tr.dt, tr.fade_in_s, tr.fade_out_s),
                    fade_in_samples=int(round(tr.fade_in_s / tr.dt)), fade_out_samples=int(round(tr.fade_out_s / tr.dt)),
-                   record_human_command=record_human_command, passivity=safety.passivity_mode)
+                   record_human_command=record_human_command, passivity=safety.passivity_mode, dt=tr.dt,
+                   passivity_max_damping=safety.passivity_max_damping)
 
     def passivity_attrs(self, b: int, flags: np.ndarray) -> dict:
         """Trial attributes of the passivity observer of member ``b`` (``flags``: its recorded flags)."""
@@ -185,7 +188,7 @@ class ServoStep:
             j = 0
         if servo_kernel(s, self.G_s, self._c[j], self.fade[k], self.max_force, self.max_f2, self.max_v2,
                         self.k_uh_1d, self.record_human_command, self.force, self.force_command, self.human_command,
-                        self.flags, self.fault, self.pmode, self.q, k, self.po):
+                        self.flags, self.fault, self.pmode, self.q, self.qd, k, self.po, self.pc):
             self.any_fault = True
         if late is not False:  # watchdog: a late step gets zero force (and the observer books none)
             F = self.force

@@ -130,7 +130,7 @@ def simulate_batch(protocol: Protocol, specs: Sequence[TrialSpec], *, gains: Opt
                   world.xu, world._m, world.state, servo.G_s, servo.fade, servo.max_force, servo.max_f2, servo.max_v2,
                   servo.k_uh_1d, servo.force, servo.force_command, servo.human_command, step_flags, servo.fault,
                   servo.base_flags, world.env, world.any_env, world.K_co, world.AB, world.human_force_hist, force,
-                  force_cmd, flags, Q, sums, servo.pmode, servo.po)
+                  force_cmd, flags, Q, sums, servo.pmode, QD, servo.po, servo.pc)
         if progress is not None and k1 == next_report:
             progress(progress_every * B)
         if k1 >= next_report:

@@ -71,7 +71,7 @@ def advance_kernel(F, F_ol, env, k, deviating, K_co, AB, xu, hist_row):
 @njit(cache=True, nogil=True)
 def run_steps(k0, k1, c_chunk, c_start, F_ol, w_start, noise, noisy, q, xu, m, state, G_s, fade, max_force, max_f2,
               max_v2, k_uh, F, fc, uh, step_flags, fault, base_flags, env, any_env, K_co, AB, hist, force, force_cmd,
-              flags, target, sums, pmode, po):
+              flags, target, sums, pmode, target_velocity, po, pc):
     """Steps ``k0 .. k1-1`` of a batch (within one servo chunk and one participant chunk).
 
     ``sums`` (B, 3) accumulates, from the samples as recorded, ``sum ||p - q||^2``,
@@ -81,7 +81,7 @@ def run_steps(k0, k1, c_chunk, c_start, F_ol, w_start, noise, noisy, q, xu, m, s
     for k in range(k0, k1):
         measure_kernel(xu, noise[k - w_start], noisy, q, m, state[k])
         if servo_kernel(m, G_s, c_chunk[k - c_start], fade[k], max_force, max_f2, max_v2, k_uh, False, F, fc, uh,
-                        step_flags, fault, pmode, target, k, po):
+                        step_flags, fault, pmode, target, target_velocity, k, po, pc):
             any_fault = True
         for b in range(F.shape[0]):
             e2 = 0.0

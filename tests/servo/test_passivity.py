@@ -4,8 +4,8 @@ Observer (per axis i, e = p - q, docs/controller.md section 10)::
 
     E_k = E_{k-1} - F_{k-1,i} (e_{k,i} - e_{k-1,i})        flag 64 where some E_k,i < 0
 
-Controller: where ``E_k,i < 0`` it adds ``s E_k,i / (e_{k,i} - e_{k-1,i})`` with the largest ``s <= 1``
-keeping ``||F|| <= F_max`` (flag 128).  The motion here is scripted (no plant), so the controller's
+Controller: where ``E_k,i < 0`` it adds ``-s min(-E_k,i / (T v_i^2), alpha_max) v_i``, ``v = p' - q'`` as
+measured, with the largest ``s <= 1`` keeping ``||F|| <= F_max`` (flag 128).  The motion here is scripted (no plant), so the controller's
 output is the same in every run and the added force is ``F(control) - F(observe)``.
 """
 
@@ -20,7 +20,7 @@ from softnash_study.records import FLAG_PASSIVITY_ACTIVE, FLAG_PASSIVITY_NEGATIV
 from softnash_study.servo.step import ServoStep
 from softnash_study.simulator.batch import TrialSpec, simulate_batch
 
-N, DT, F_MAX = 3000, 1e-3, 4.0
+N, DT, F_MAX, ALPHA_MAX = 3000, 1e-3, 4.0, 10.0
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +45,7 @@ def drive(mode, passivity, late_at=()):
     p, v, q, qd = scripted()
     servo = ServoStep(G=mode.G[None], k_uh=mode.k_uh, target=q, target_velocity=qd, max_force_N=F_MAX,
                       max_velocity_m_s=10.0, fade=np.ones(N), fade_in_samples=0, fade_out_samples=0,
-                      passivity=passivity)
+                      passivity=passivity, dt=DT, passivity_max_damping=ALPHA_MAX)
     F = np.zeros((N, 3))
     flags = np.zeros(N, dtype=np.uint8)
     s = np.zeros((1, 6))
@@ -53,7 +53,7 @@ def drive(mode, passivity, late_at=()):
         s[0, :3], s[0, 3:] = p[k], v[k]
         F[k] = servo.step(k, s, k in late_at)[0]
         flags[k] = servo.flags[0]
-    return F, flags, servo, (p, q)
+    return F, flags, servo, (p, q, v - qd)
 
 
 def observer(F, p, q):
@@ -67,7 +67,7 @@ def observer(F, p, q):
 @pytest.mark.parametrize("name", ["NASH_8", "CLASSIC"])
 def test_observe_leaves_the_forces_alone_and_flags_exactly_where_the_observer_is_negative(gains, name):
     F_off, fl_off, _, _ = drive(gains.mode(name), "off")
-    F_obs, fl_obs, servo, (p, q) = drive(gains.mode(name), "observe")
+    F_obs, fl_obs, servo, (p, q, _) = drive(gains.mode(name), "observe")
     np.testing.assert_array_equal(F_obs, F_off)  # bit for bit
     np.testing.assert_array_equal(fl_obs & ~np.uint8(FLAG_PASSIVITY_NEGATIVE), fl_off)
     assert not np.any(fl_off & (FLAG_PASSIVITY_NEGATIVE | FLAG_PASSIVITY_ACTIVE))
@@ -86,16 +86,18 @@ def test_observe_leaves_the_forces_alone_and_flags_exactly_where_the_observer_is
 def test_control_adds_the_damping_that_dissipates_the_deficit_within_the_force_bound(gains):
     mode = gains.mode("NASH_8")
     F_obs, _, _, _ = drive(mode, "observe")
-    F_pc, fl, servo, (p, q) = drive(mode, "control")
+    F_pc, fl, servo, (p, q, v_rel) = drive(mode, "control")
     E = observer(F_pc, p, q)  # E before the controller's own force of step k
-    de = np.zeros_like(p)
-    de[1:] = np.diff(p - q, axis=0)
     added = F_pc - F_obs
     active = (fl & FLAG_PASSIVITY_ACTIVE) != 0
     assert active.sum() > 100
     np.testing.assert_array_equal(added[~active], 0.0)
+    capped = 0
     for k in np.flatnonzero(active):
-        d = np.where((E[k] < 0) & (np.abs(de[k]) > 1e-12), E[k] / np.where(de[k] != 0, de[k], 1), 0.0)
+        v = v_rel[k]
+        alpha = np.where(E[k] < 0, -E[k] / (DT * np.where(v != 0, v, 1) ** 2), 0.0)
+        capped += int(np.any(alpha > ALPHA_MAX))
+        d = -np.minimum(alpha, ALPHA_MAX) * v
         # the added force is s d with one s in (0, 1] per step: 1 unless the force bound binds
         s = np.dot(added[k], d) / np.dot(d, d)
         assert 0 < s <= 1 + 1e-12
@@ -103,8 +105,8 @@ def test_control_adds_the_damping_that_dissipates_the_deficit_within_the_force_b
         if s < 1 - 1e-9:
             assert np.linalg.norm(F_pc[k]) == pytest.approx(F_MAX, rel=1e-9)
         assert np.linalg.norm(F_pc[k]) <= F_MAX * (1 + 1e-12)
-        # dissipation: the damping opposes the last period's motion on every axis it acts on
-        assert np.all(added[k] * de[k] <= 0)
+        assert np.all(added[k] * v <= 0)  # a damper: it opposes the motion relative to the target
+    assert 0 < capped < active.sum()  # both the exact damping and the cap occur
     # what it dissipated, booked one period later from the motion that followed
     attrs = servo.passivity_attrs(0, fl)
     dissipated = -(added[:-1] * np.diff(p - q, axis=0)).sum(axis=0)
@@ -115,7 +117,7 @@ def test_control_adds_the_damping_that_dissipates_the_deficit_within_the_force_b
 
 
 def test_a_late_step_sends_nothing_and_books_nothing(gains):
-    F, fl, servo, (p, q) = drive(gains.mode("NASH_8"), "observe", late_at={500, 501, 1700})
+    F, fl, servo, (p, q, _) = drive(gains.mode("NASH_8"), "observe", late_at={500, 501, 1700})
     assert np.all(F[[500, 501, 1700]] == 0)
     E = observer(F, p, q)
     np.testing.assert_allclose(servo.po[0, 0], E[-1], rtol=1e-9, atol=1e-15)
@@ -144,3 +146,17 @@ def test_off_observe_and_control_in_a_simulated_batch(omega6_yaml):
     for r in runs["control"]:
         active = (r.samples["flags"] & FLAG_PASSIVITY_ACTIVE) != 0
         assert r.attrs["passivity_control_samples"] == int(active.sum())
+
+
+def test_passivity_setting_in_yaml(omega6_yaml, tmp_path):
+    """``passivity: off`` unquoted is YAML's false, read as off; null is observe; a wrong value is one line."""
+    from softnash_study.errors import ProtocolError
+
+    text = omega6_yaml.read_text()
+    for written, expected in (("off", "off"), ("'off'", "off"), ("control", "control"), ("null", "observe")):
+        path = tmp_path / "p.yaml"
+        path.write_text(text.replace("\nsafety:\n", f"\nsafety:\n  passivity: {written}\n", 1))
+        assert load_protocol(path).protocol.safety.passivity_mode == expected
+    path.write_text(text.replace("\nsafety:\n", "\nsafety:\n  passivity: on\n", 1))
+    with pytest.raises(ProtocolError, match=r"safety\.passivity: .*'off', 'observe' or 'control', got true"):
+        load_protocol(path)
