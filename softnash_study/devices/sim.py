@@ -28,6 +28,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from softnash_study.config.protocol import SimDevice as SimSettings
+from softnash_study.control.estimator import window_samples
 from softnash_study.devices.base import Device, DeviceInfo
 from softnash_study.errors import DeviceError
 from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
@@ -159,11 +160,17 @@ class SimDevice(Device):
     mass-damper of the protocol's stylus model (0.3 kg, 2 N s/m without a protocol), moved
     only by the forces sent to it.  With one, the simulated participant tracks that
     trial's target.  ``last_force`` is the last force the device received.
+
+    For the release test (:mod:`softnash_study.devices.release`) the unheld stylus can be
+    the worst case: ``unheld_damping_Ns_per_m`` replaces the model's damping (0: none) and
+    ``velocity_window_s`` makes its velocity reading the SDK's windowed estimate
+    (:mod:`softnash_study.control.estimator`); :meth:`place` is the experimenter's hand.
     """
 
     backend = "sim"
 
-    def __init__(self, *, max_force_N: float, protocol=None, participant_seed: int = 0, clock=None):
+    def __init__(self, *, max_force_N: float, protocol=None, participant_seed: int = 0, clock=None,
+                 unheld_damping_Ns_per_m: Optional[float] = None, velocity_window_s: Optional[float] = None):
         super().__init__(max_force_N=max_force_N)
         self.protocol = protocol
         self.participant_seed = int(participant_seed)
@@ -177,7 +184,15 @@ class SimDevice(Device):
         dt = 0.001 if protocol is None else protocol.trial.dt
         mass = 0.3 if protocol is None else as_vector3(protocol.stylus.mass_kg)
         damping = 2.0 if protocol is None else as_vector3(protocol.stylus.damping_Ns_per_m)
+        if unheld_damping_Ns_per_m is not None:
+            damping = unheld_damping_Ns_per_m
         bare = stylus_model(mass, damping, dt)
+        # the windowed velocity of the unheld stylus: v_hat = (p_k - p_{k-W}) / (W T), positions in a ring
+        self._W = 0 if velocity_window_s is None else window_samples(velocity_window_s, dt)
+        self._ring = np.zeros((max(self._W, 1), 3))
+        self._ring_i = 0
+        self._placed = False  # the experimenter's hand has placed the unheld stylus (place)
+        self._held = False  # ... and holds it during the current period
         self._A_bare, self._B_bare = bare.A, bare.B
         self._x_bare = np.zeros(6)  # the unheld stylus: [p; p']
         self._t0 = 0.0
@@ -211,7 +226,12 @@ class SimDevice(Device):
         w = self._world
         if w is None or self._k >= self._n:
             position_out[:] = self._x_bare[:3]
-            velocity_out[:] = self._x_bare[3:]
+            if self._W:
+                velocity_out[:] = (self._x_bare[:3] - self._ring[self._ring_i]) / (self._W * self._dt)
+                self._ring[self._ring_i] = self._x_bare[:3]
+                self._ring_i = (self._ring_i + 1) % self._W
+            else:
+                velocity_out[:] = self._x_bare[3:]
         else:
             m = w.measure(self._k)
             position_out[:] = m[0, :3]
@@ -226,8 +246,26 @@ class SimDevice(Device):
         if w is not None and self._k < self._n:
             w.advance(self._k, force[None, :])
             self._k += 1
+        elif self._held:  # in the experimenter's hand for this period: it goes where the hand takes it
+            self._held = False
         else:  # the unheld stylus: x <- A x + B F (exact ZOH of the stylus model)
             self._x_bare[:] = self._A_bare @ self._x_bare + self._B_bare @ force
+
+    def place(self, position: np.ndarray) -> None:
+        """The experimenter's hand moves the unheld stylus to ``position`` (m) within one period and holds it
+        there: the stylus moves with the hand (velocity = displacement / T); the fixture's force meanwhile
+        acts on the hand.  The first placement fills the estimator's window (the handle was at rest there)."""
+        if self._world is not None and self._k < self._n:
+            raise DeviceError("sim: the stylus is held by the simulated participant")
+        position = np.asarray(position, dtype=float)
+        if not self._placed:
+            self._ring[:] = position
+            self._x_bare[3:] = 0.0
+            self._placed = True
+        else:
+            self._x_bare[3:] = (position - self._x_bare[:3]) / self._dt
+        self._x_bare[:3] = position
+        self._held = True
 
     @property
     def human_force(self) -> np.ndarray:
