@@ -5,7 +5,10 @@ and a p99 period and a share of periods over 2 ms no worse than a loop that does
 nothing but wait on the same Pacer.  This machine is a shared VM with stalls of tens
 of ms, so the two are measured back to back (alternating) and printed side by side.
 
-    python benchmarks/bench_realtime.py [--seconds 5] [--rounds 2]
+The servo trial runs once per ``--passivity`` setting in every round (default: off, observe
+and control), so the passivity observer's cost is measured against the same bare loop.
+
+    python benchmarks/bench_realtime.py [--seconds 5] [--rounds 2] [--passivity off,observe,control]
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ def row(name: str, ts: np.ndarray, late: int, kind: str = "") -> str:
     if kind:
         POOLED.setdefault(kind, []).append(np.diff(np.asarray(ts, dtype=float)))
     s = timing_summary(ts, np.zeros(len(ts), bool))
-    return (f"  {name:28s} p50 {s.period_p50_us:7.1f} us  p99 {s.period_p99_us:7.1f} us  max {s.period_max_us:8.0f} us  "
+    return (f"  {name:34s} p50 {s.period_p50_us:7.1f} us  p99 {s.period_p99_us:7.1f} us  max {s.period_max_us:8.0f} us  "
             f">2 ms {100 * s.over_2ms_share:6.3f}%  late-flagged {late}")
 
 
@@ -70,17 +73,21 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--display", action="store_true", help="also run the servo trial with the participant display on")
+    ap.add_argument("--passivity", default="off,observe,control", help="comma-separated safety.passivity settings")
     args = ap.parse_args()
     p = load_protocol(args.protocol).protocol
     p = p.model_copy(update={"trial": p.trial.model_copy(update={"duration_s": args.seconds})})
+    settings = args.passivity.split(",")
+    variants = {ps: p.model_copy(update={"safety": p.safety.model_copy(update={"passivity": ps})}) for ps in settings}
     n = p.trial.n_samples
     print(f"real-time loop, {n} steps at {p.trial.sample_rate_hz:g} Hz per run, {args.rounds} rounds")
     for r in range(args.rounds):
         ts = bare_loop(n, p.trial.dt)
         print(row(f"round {r + 1}: bare sleep+spin", ts, 0, "bare sleep+spin"))
-        rec = servo_trial(p, "NASH_2", n, seed=r + 1)
-        print(row(f"round {r + 1}: servo trial (sim)", rec.samples["timestamps"], int(rec.attrs["timing_late_count"]),
-                  "servo trial (sim)"))
+        for ps, pv in variants.items():
+            rec = servo_trial(pv, "NASH_2", n, seed=r + 1)
+            print(row(f"round {r + 1}: servo, passivity {ps}", rec.samples["timestamps"],
+                      int(rec.attrs["timing_late_count"]), f"servo, passivity {ps}"))
         if args.display:
             from softnash_study.display import DisplayClient
 
@@ -93,7 +100,7 @@ def main() -> None:
     print("pooled over the rounds:")
     for kind, parts in POOLED.items():
         d = np.concatenate(parts) * 1e6
-        print(f"  {kind:28s} p50 {np.percentile(d, 50):7.1f} us  p99 {np.percentile(d, 99):7.1f} us  "
+        print(f"  {kind:34s} p50 {np.percentile(d, 50):7.1f} us  p99 {np.percentile(d, 99):7.1f} us  "
               f"max {d.max():8.0f} us  >2 ms {100 * np.mean(d > 2000):6.3f}%  (n={d.size})")
 
 

@@ -4,9 +4,10 @@ The paper's study, 12 participants x 8 modes x 60 s at 1 kHz = 5.76 M servo step
 files included, through `simulate_study` (what `softnash simulate` runs).  Targets:
 <= 6 s wall on 2 cores (>= 1000x real time), peak memory < 1.5 GB.  Also runs one
 participant's trials one at a time (batch of one) and in one batch, and prints the
-per-trial ratio.
+per-trial ratio.  ``--passivity off,observe,control`` runs the study once per
+``safety.passivity`` setting, back to back in the same run (the first is the baseline).
 
-    python benchmarks/bench_simulate.py [--participants 12] [--workers 0] [--batch-trials 48]
+    python benchmarks/bench_simulate.py [--participants 12] [--workers 0] [--batch-trials 48] [--passivity off,observe]
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from softnash_study.config.protocol import load_protocol  # noqa: E402
+from softnash_study.config.protocol import LoadedProtocol, load_protocol, parse_protocol  # noqa: E402
 from softnash_study.simulator.batch import TrialSpec, participant_seed, simulate_batch  # noqa: E402
 from softnash_study.simulator.study import simulate_study, summary_by_mode  # noqa: E402
 
@@ -35,8 +36,17 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--batch-trials", type=int, default=48)
     ap.add_argument("--single-seconds", type=float, default=10.0, help="trial length for the one-at-a-time comparison")
+    ap.add_argument("--passivity", default="off,observe", help="comma-separated safety.passivity settings")
     args = ap.parse_args()
-    lp = load_protocol(args.protocol)
+    base = load_protocol(args.protocol)
+    for setting in args.passivity.split(","):
+        text = base.text.replace("\nsafety:\n", f"\nsafety:\n  passivity: {setting}\n", 1)
+        lp = LoadedProtocol(parse_protocol(text, source=args.protocol), text=text, path=base.path)
+        print(f"safety.passivity: {lp.protocol.safety.passivity}")
+        run_study(lp, args)
+
+
+def run_study(lp, args) -> None:
     p = lp.protocol
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
