@@ -172,6 +172,10 @@ def check(
     test_force: Annotated[Optional[float], typer.Option("--test-force", help=f"Also push along +z with this "
                                                         f"force, N (at most {TEST_FORCE_MAX_N:g}), faded in and "
                                                         f"out.")] = None,
+    release_test: Annotated[Optional[str], typer.Option("--release-test", metavar="MODE", help="Run MODE's fixture "
+                                                        "with a stationary target: move the handle off, let go; "
+                                                        "reports whether it settles (needs --protocol; exit 1 if "
+                                                        "not).")] = None,
 ) -> None:
     """Open the device, report its type, SDK version and communication rate, stream positions, close."""
     from softnash_study.devices.base import open_device
@@ -180,6 +184,8 @@ def check(
         raise InputError(f"--seconds: must be in (0, 600], got {seconds:g}")
     if test_force is not None and not (math.isfinite(test_force) and 0 < test_force <= TEST_FORCE_MAX_N):
         raise InputError(f"--test-force: must be in (0, {TEST_FORCE_MAX_N:g}] N, got {test_force:g}")
+    if release_test is not None and protocol is None:
+        raise InputError("--release-test: needs --protocol (the mode's fixture and the safety bounds come from it)")
     proto = None
     if protocol is not None:
         from softnash_study.config.protocol import load_protocol
@@ -201,6 +207,12 @@ def check(
                    + (" (simulated)" if info.simulated else ""))
         typer.echo(f"SDK version: {info.sdk_version or '-'}")
         typer.echo(f"force bound: {dev.max_force_N:g} N (device limit {info.max_force_N:g} N)")
+        if release_test is not None:
+            from softnash_study.devices.release import run_release_check
+
+            if not run_release_check(dev, proto, release_test, out=typer.echo).settled:
+                raise typer.Exit(1)
+            return
         report = check_device(dev, seconds=seconds, rate_hz=rate_hz, test_force_N=test_force)
     if report.com_rate_hz is not None:
         typer.echo(f"communication rate (SDK): {report.com_rate_hz:.0f} Hz")

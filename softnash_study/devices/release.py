@@ -33,6 +33,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from softnash_study.control.estimator import DEFAULT_VELOCITY_WINDOW_S
 from softnash_study.errors import DeviceError, InputError
 from softnash_study.servo.pacer import Pacer
 from softnash_study.servo.step import ServoStep, fade_envelope
@@ -53,9 +54,12 @@ class ReleaseReport:
     final_distance_m: float
     release_s: float  # length of the release phase actually recorded
     samples: dict = field(default_factory=dict)  # time, position, velocity, force, flags (release phase)
+    not_evaluated: str = ""  # why the release could not be judged (the handle was not off the target)
 
     @property
     def verdict(self) -> str:
+        if self.not_evaluated:
+            return f"NOT EVALUATED: {self.not_evaluated}"
         if self.ended_early:
             return f"NOT SETTLED: {self.ended_early}"
         return "settled" if self.settled else "NOT SETTLED: still moving at the end"
@@ -143,7 +147,12 @@ def release_test(device, protocol, gains, mode: str, *, offset_m: float = 0.02, 
         p_prev[:], F_prev[:] = p, F
     else:
         device.send_force(zero)
-    return _report(g.name, rec, k_end, dt, q, ended, W, X_max, settle_speed_m_s, settle_window_s)
+    r = _report(g.name, rec, k_end, dt, q, ended, W, X_max, settle_speed_m_s, settle_window_s)
+    if ended is None and r.offset_at_release_m < 0.25 * offset_m:  # nothing was released: no verdict
+        r.settled = False
+        r.not_evaluated = (f"the handle was {r.offset_at_release_m * 1e3:.1f} mm off the target when the release "
+                           f"began; move it about {offset_m * 1e3:g} mm off and hold it until the countdown ends")
+    return r
 
 
 def _hand_path(n_hold: int, dt: float, q: np.ndarray, offset_m: float, fade_in_s: float) -> np.ndarray:
@@ -171,3 +180,51 @@ def _report(name, rec, k_end, dt, q, ended, W, X_max, settle_speed, settle_windo
                          peak_speed_m_s=float(speed.max()), energy_in_J=float(W), excess_energy_J=float(X_max),
                          final_speed_m_s=float(speed[-1]), final_distance_m=float(dist[-1]),
                          release_s=k_end * dt, samples=samples)
+
+
+def run_release_check(device, protocol, mode: str, *, out: Callable[[str], None], offset_m: float = 0.02,
+                      hold_s: float = 3.0, release_s: float = 4.0) -> ReleaseReport:
+    """``softnash device check --release-test MODE`` on the open ``device``: instructions, the test, the report.
+
+    The sim backend runs the worst case by itself (``SimDevice`` built with no damping and the
+    SDK's window); on a hardware device the experimenter holds the handle and lets go.
+    """
+    from softnash_study.control.modes import compute_gains
+
+    gains = compute_gains(protocol)
+    if mode not in protocol.mode_names:
+        raise InputError(f"--release-test: no mode {mode!r} in the protocol (modes: {', '.join(protocol.mode_names)})")
+    simulated = bool(device.info().simulated)
+    if simulated and callable(getattr(device, "unheld", None)):  # the simulator's worst case: no friction
+        device.unheld(damping_Ns_per_m=0.0, velocity_window_s=DEFAULT_VELOCITY_WINDOW_S)
+    q = np.asarray(protocol.safety.workspace.center, dtype=float)
+    out(f"release test of {mode}: stationary target at the workspace centre "
+        f"({', '.join(f'{x * 1e3:+.1f}' for x in q)} mm), passivity {protocol.safety.passivity_mode}, force bound "
+        f"{protocol.safety.max_force_N:g} N, velocity fault at {protocol.safety.max_velocity_m_s:g} m/s")
+    if simulated:
+        out(f"simulated: no friction, velocity from the SDK's {DEFAULT_VELOCITY_WINDOW_S * 1e3:g} ms window; a hand "
+            f"moves the stylus {offset_m * 1e3:g} mm off the target, holds it and lets go")
+    else:
+        out(f"forces on: move the handle about {offset_m * 1e3:g} mm off the target, hold it still, and let go when "
+            "the countdown reaches 0 (hands off the handle; any rise of energy ends the test at once)")
+
+    def on_phase(name: str, seconds: float) -> None:
+        if simulated:
+            return
+        if name == "countdown":
+            out(f"  let go in {seconds:.0f} s")
+        elif name == "release":
+            out(f"  LET GO now: recording {seconds:g} s")
+
+    r = release_test(device, protocol, gains, mode, offset_m=offset_m, hold_s=hold_s, release_s=release_s,
+                     on_phase=on_phase)
+    out(f"  off the target at release {r.offset_at_release_m * 1e3:.1f} mm; recorded {r.release_s:.2f} s")
+    out(f"  peak speed {r.peak_speed_m_s:.3f} m/s; final speed {r.final_speed_m_s * 1e3:.2f} mm/s, "
+        f"{r.final_distance_m * 1e3:.2f} mm from the target")
+    out(f"  energy the fixture put in {r.energy_in_J * 1e3:+.3f} mJ; beyond its spring's stored energy "
+        f"{r.excess_energy_J * 1e3:.3f} mJ (limit {ENERGY_TOL_J * 1e3:g} mJ)")
+    worst = gains.mode(mode).release
+    out(f"  `softnash gains` worst case: {'GROWS' if worst.grows else 'settles'} (rho released "
+        f"{worst.spectral_radius:.6f})")
+    out(f"release test {mode}: {r.verdict}")
+    return r

@@ -179,27 +179,20 @@ class SimDevice(Device):
         self._k = 0
         self._n = 0
         from softnash_study.config.protocol import as_vector3
-        from softnash_study.control.dynamics import stylus_model
 
         dt = 0.001 if protocol is None else protocol.trial.dt
-        mass = 0.3 if protocol is None else as_vector3(protocol.stylus.mass_kg)
-        damping = 2.0 if protocol is None else as_vector3(protocol.stylus.damping_Ns_per_m)
-        if unheld_damping_Ns_per_m is not None:
-            damping = unheld_damping_Ns_per_m
-        bare = stylus_model(mass, damping, dt)
-        # the windowed velocity of the unheld stylus: v_hat = (p_k - p_{k-W}) / (W T), positions in a ring
-        self._W = 0 if velocity_window_s is None else window_samples(velocity_window_s, dt)
-        self._ring = np.zeros((max(self._W, 1), 3))
-        self._ring_i = 0
+        self._mass = 0.3 if protocol is None else as_vector3(protocol.stylus.mass_kg)
+        self._dt = dt
+        self.unheld(damping_Ns_per_m=(2.0 if protocol is None else as_vector3(protocol.stylus.damping_Ns_per_m))
+                    if unheld_damping_Ns_per_m is None else unheld_damping_Ns_per_m,
+                    velocity_window_s=velocity_window_s)
         self._placed = False  # the experimenter's hand has placed the unheld stylus (place)
         self._held = False  # ... and holds it during the current period
-        self._A_bare, self._B_bare = bare.A, bare.B
         self._x_bare = np.zeros(6)  # the unheld stylus: [p; p']
         self._t0 = 0.0
         import time
 
         self._clock = clock or time.monotonic
-        self._dt = 0.001 if protocol is None else protocol.trial.dt
 
     def _open(self) -> DeviceInfo:
         self._t0 = self._clock()
@@ -250,6 +243,17 @@ class SimDevice(Device):
             self._held = False
         else:  # the unheld stylus: x <- A x + B F (exact ZOH of the stylus model)
             self._x_bare[:] = self._A_bare @ self._x_bare + self._B_bare @ force
+
+    def unheld(self, *, damping_Ns_per_m, velocity_window_s: Optional[float] = None) -> None:
+        """The unheld stylus: the protocol's mass with this damping (0: none), its velocity reading the
+        true velocity or, with a window, the SDK's estimate ``v_hat = (p_k - p_{k-W}) / (W T)``."""
+        from softnash_study.control.dynamics import stylus_model
+
+        bare = stylus_model(self._mass, damping_Ns_per_m, self._dt)
+        self._A_bare, self._B_bare = bare.A, bare.B
+        self._W = 0 if velocity_window_s is None else window_samples(velocity_window_s, self._dt)
+        self._ring = np.zeros((max(self._W, 1), 3))  # positions of the last W reads
+        self._ring_i = 0
 
     def place(self, position: np.ndarray) -> None:
         """The experimenter's hand moves the unheld stylus to ``position`` (m) within one period and holds it
