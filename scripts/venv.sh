@@ -2,10 +2,11 @@
 #
 # Makes sure ./.venv exists and holds this checkout installed with every extra
 # (`pip install -e ".[all]"`), then puts .venv/bin first on PATH. The install is
-# skipped when .venv/.softnash-setup holds the sha256 of the current pyproject.toml,
-# so a second call costs a fraction of a second. Each failure a new user can meet
-# (no or too old python3, no venv/ensurepip module, no network to the package index)
-# ends with one line "Error: ..." saying what to install or do.
+# skipped when .venv/.softnash-setup holds the sha256 of the current pyproject.toml
+# (and the checkout has not moved), so a second call costs a fraction of a second.
+# Each failure a new user can meet (no or too old python3, no venv/ensurepip module,
+# no network to the package index) ends with one line "Error: ..." saying what to
+# install or do.
 #
 # PYTHON=/path/to/python3.X picks the interpreter that creates .venv (default python3).
 
@@ -39,9 +40,10 @@ py_new_enough() {
     [ "$1" -gt "$3" ] || { [ "$1" -eq "$3" ] && [ "$2" -ge "$4" ]; }
 }
 
-# What the stamp must hold: the hash of pyproject.toml and the extras installed.
+# What the stamp must hold: the hash of pyproject.toml, the extras installed and the
+# checkout's folder (an editable install points at it: a moved checkout is reinstalled).
 wanted_stamp() {
-    "$VENV_PY" -c 'import hashlib; print("sha256=" + hashlib.sha256(open("pyproject.toml", "rb").read()).hexdigest() + " extras=all")' 2>/dev/null
+    "$VENV_PY" -c 'import hashlib, os; print("sha256=" + hashlib.sha256(open("pyproject.toml", "rb").read()).hexdigest() + " extras=all root=" + os.getcwd())' 2>/dev/null
 }
 
 up_to_date() {

@@ -218,8 +218,13 @@ def test_second_call_does_not_reinstall(repo: Path, tmp_path: Path, fake_venv: P
         f.write("# changed\n")
     assert run(repo, "scripts/test.sh", path).returncode == 0
     assert len(installs(fake_venv)) == 2
+
     assert run(repo, "scripts/test.sh", path).returncode == 0
     assert len(installs(fake_venv)) == 2
+
+    moved = repo.rename(repo.parent / "moved")  # the editable install points at the old folder
+    assert run(moved, "scripts/test.sh", path).returncode == 0
+    assert len(installs(fake_venv)) == 3
 
 
 def test_concurrent_setups_install_once(repo: Path, tmp_path: Path, fake_venv: Path) -> None:
