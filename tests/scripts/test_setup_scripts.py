@@ -60,8 +60,14 @@ def no_python_path(tmp_path: Path) -> str:
     return str(d)
 
 
+# Whatever a test does, pip finds no package: its only index is a closed loopback port.
+NO_INDEX = {"PIP_INDEX_URL": "http://127.0.0.1:9/", "PIP_CONFIG_FILE": os.devnull, "PIP_RETRIES": "1",
+            "PIP_NO_CACHE_DIR": "1", "PIP_DISABLE_PIP_VERSION_CHECK": "1"}
+
+
 def run(repo: Path, script: str, path: str, *args: str, **env: str) -> subprocess.CompletedProcess:
-    e = {"PATH": path, "HOME": str(repo.parent), "LANG": "C.UTF-8", "PIP_REQUIRE_VIRTUALENV": "true", **env}
+    e = {"PATH": path, "HOME": str(repo.parent), "LANG": "C.UTF-8", "PIP_REQUIRE_VIRTUALENV": "true",
+         **NO_INDEX, **env}
     return subprocess.run([str(repo / script), *args], cwd=repo.parent, env=e, capture_output=True, text=True,
                           timeout=120)
 
@@ -85,26 +91,23 @@ def python_dir(tmp_path: Path) -> Path:
     return d
 
 
-def fake_prefix(tmp_path: Path, drop: str) -> Path:
-    """This Python installed a second time, its standard library without ``drop``
-    (a path relative to the stdlib, e.g. ``ensurepip``, as Debian ships it without python3-venv)."""
+def fake_prefix(tmp_path: Path, ensurepip: str) -> Path:
+    """This Python installed a second time, its standard library with ``ensurepip``
+    ``"missing"`` (as Debian and Ubuntu ship it without python3-venv) or ``"broken"``
+    (importable, but ``python -m ensurepip`` fails, as without the pip wheel it installs)."""
     pfx = tmp_path / "pfx"
     (pfx / "bin").mkdir(parents=True)
     shutil.copy2(BASE_PYTHON, pfx / "bin" / f"python{MM}")
     (pfx / "bin" / "python3").symlink_to(f"python{MM}")
-    top, _, rest = drop.partition("/")
     lib = pfx / "lib" / f"python{MM}"
     lib.mkdir(parents=True)
     for entry in STDLIB.iterdir():
-        if entry.name in ("site-packages", "dist-packages") or (entry.name == top and not rest):
-            continue
-        if entry.name == top:  # drop a part of this package: link the rest of it
-            (lib / top).mkdir()
-            for sub in entry.iterdir():
-                if sub.name != rest:
-                    (lib / top / sub.name).symlink_to(sub)
-        else:
+        if entry.name not in ("site-packages", "dist-packages", "ensurepip"):
             (lib / entry.name).symlink_to(entry)
+    if ensurepip == "broken":
+        (lib / "ensurepip").mkdir()
+        (lib / "ensurepip" / "__init__.py").write_text("")
+        (lib / "ensurepip" / "__main__.py").write_text("raise SystemExit('no pip wheel to install')\n")
     py = pfx / "bin" / "python3"
     got = subprocess.run([py, "-c", "import sys; print(sys.prefix)"], capture_output=True, text=True)
     assert got.stdout.strip() == str(pfx), got  # the copy runs on its own library
@@ -139,7 +142,7 @@ def test_python_too_old(repo: Path, tmp_path: Path) -> None:
 
 def test_no_ensurepip(repo: Path, tmp_path: Path) -> None:
     """Debian/Ubuntu without python3-venv: the venv module is there, ensurepip is not."""
-    pfx = fake_prefix(tmp_path, "ensurepip")
+    pfx = fake_prefix(tmp_path, "missing")
     assert subprocess.run([pfx / "bin" / "python3", "-c", "import venv"]).returncode == 0
     res = run(repo, "scripts/demo.sh", f"{pfx / 'bin'}:{os.environ['PATH']}")
     assert_one_error(res, "cannot create a virtual environment", f"sudo apt install python{MM}-venv")
@@ -147,9 +150,9 @@ def test_no_ensurepip(repo: Path, tmp_path: Path) -> None:
 
 
 def test_venv_fails_halfway(repo: Path, tmp_path: Path) -> None:
-    """``python3 -m venv`` that fails after making the folder (ensurepip without its wheels):
+    """``python3 -m venv`` that fails after making the folder (a broken ensurepip):
     the half-made .venv is removed, so the next call starts again instead of using it."""
-    pfx = fake_prefix(tmp_path, "ensurepip/_bundled")
+    pfx = fake_prefix(tmp_path, "broken")
     res = run(repo, "scripts/test.sh", f"{pfx / 'bin'}:{os.environ['PATH']}")
     assert_one_error(res, "-m venv' failed", f"sudo apt install python{MM}-venv")
     assert not (repo / ".venv").exists()
@@ -158,9 +161,7 @@ def test_venv_fails_halfway(repo: Path, tmp_path: Path) -> None:
 def test_no_network(repo: Path, tmp_path: Path) -> None:
     """The package index unreachable (a closed loopback port, no other source of packages).
     One retry instead of pip's default five (with back-off, 8 s) prints the same warnings."""
-    res = run(repo, "scripts/test.sh", f"{python_dir(tmp_path)}:{os.environ['PATH']}",
-              PIP_INDEX_URL="http://127.0.0.1:9/", PIP_CONFIG_FILE=os.devnull, PIP_RETRIES="1",
-              PIP_NO_CACHE_DIR="1", PIP_DISABLE_PIP_VERSION_CHECK="1")
+    res = run(repo, "scripts/test.sh", f"{python_dir(tmp_path)}:{os.environ['PATH']}")
     assert_one_error(res, "could not reach the package index (http://127.0.0.1:9/)", "connect to the network")
     assert (repo / ".venv" / "bin" / "python").exists()  # kept: the next call only installs
     assert not (repo / ".venv" / ".softnash-setup").exists()
@@ -230,7 +231,7 @@ def test_second_call_does_not_reinstall(repo: Path, tmp_path: Path, fake_venv: P
 def test_concurrent_setups_install_once(repo: Path, tmp_path: Path, fake_venv: Path) -> None:
     """scripts/demo.sh and scripts/test.sh started together: one installs, the other waits for it."""
     path = no_python_path(tmp_path)
-    env = {"PATH": path, "HOME": str(tmp_path), "FAKE_PIP_S": "2"}
+    env = {"PATH": path, "HOME": str(tmp_path), "FAKE_PIP_S": "2", **NO_INDEX}
     procs = [subprocess.Popen([repo / s], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for s in ("scripts/test.sh", "scripts/demo.sh")]
     outs = [p.communicate(timeout=60) for p in procs]
