@@ -151,7 +151,7 @@ class _SharedMemory(shared_memory.SharedMemory):
             pass
 
 
-class _Segment:
+class Segment:
     """A shared-memory segment, created (and unlinked on close) or attached (closed only)."""
 
     def __init__(self, size: int, name: Optional[str]):
@@ -206,7 +206,7 @@ class DisplayFeed:
     SIZE = SeqBlock.size(_M_N) + SeqBlock.size(_C_N, MESSAGE_BYTES)
 
     def __init__(self, *, name: Optional[str] = None):
-        self._seg = _Segment(self.SIZE, name)
+        self._seg = Segment(self.SIZE, name)
         buf = self._seg.shm.buf
         self.motion = SeqBlock(buf, 0, _M_N)
         self.control = SeqBlock(buf, SeqBlock.size(_M_N), _C_N, MESSAGE_BYTES)
@@ -307,7 +307,7 @@ class InputFeed:
     SIZE = SeqBlock.size(_P_N) + SeqBlock.size(_S_N)
 
     def __init__(self, *, name: Optional[str] = None):
-        self._seg = _Segment(self.SIZE, name)
+        self._seg = Segment(self.SIZE, name)
         buf = self._seg.shm.buf
         self.pointer = SeqBlock(buf, 0, _P_N)
         self.status = SeqBlock(buf, SeqBlock.size(_P_N), _S_N)
