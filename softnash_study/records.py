@@ -46,6 +46,32 @@ SIM_FIELDS: dict[str, tuple[tuple[int, ...], str, str]] = {
 }
 
 
+#: datasets of an external stream recorded into a trial (``/trials/<key>/external/<name>/``): name -> (unit, description)
+EXTERNAL_FIELDS: dict[str, tuple[str, str]] = {
+    "data": ("", "the stream's samples, one row per sample, in its own channel format (channel_labels attribute)"),
+    "time": ("s", "trial clock: LSL time of the sample minus the LSL time of the trial's first servo sample"),
+    "timestamps": ("s", "LSL local clock of this machine (source_timestamps + clock offset)"),
+    "source_timestamps": ("s", "the sender's time stamps, on its own LSL clock"),
+    "clock_offsets": ("s", "(local time, offset) pairs measured with LSL time_correction during the trial"),
+}
+
+
+@dataclass
+class ExternalStream:
+    """One external (LSL) stream's samples during one trial; see docs/lsl.md."""
+
+    data: np.ndarray  # (n, channels)
+    time: np.ndarray  # (n,) trial clock, s
+    timestamps: np.ndarray  # (n,) local LSL clock, s
+    source_timestamps: np.ndarray  # (n,) sender's clock, s
+    clock_offsets: np.ndarray  # (k, 2)
+    attrs: dict[str, Any] = field(default_factory=dict)  # name, type, source_id, channel_labels, ...
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.time.shape[0])
+
+
 @dataclass
 class TrialRecord:
     trial_index: int  # 1-based position in the schedule
@@ -59,6 +85,7 @@ class TrialRecord:
     sample_rate_hz: float
     samples: dict[str, np.ndarray]
     attrs: dict[str, Any] = field(default_factory=dict)  # timing summary, abort_reason, ...
+    external: dict[str, ExternalStream] = field(default_factory=dict)  # LSL streams recorded during the trial
 
     @property
     def key(self) -> str:

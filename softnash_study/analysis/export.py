@@ -139,6 +139,29 @@ def write_samples_csv(path: Path, row: dict[str, Any], samples: dict[str, np.nda
     atomic_write_text(path, buf.getvalue())
 
 
+def external_csv_name(row: dict[str, Any], stream: str) -> str:
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in stream)
+    return f"{row['participant']}_{row['trial']:02d}_{row['mode']}_{safe}.csv"
+
+
+def write_external_csv(path: Path, stream) -> None:
+    """One external (LSL) stream of one trial: ``time_s`` on the trial clock, then one column per channel label."""
+    labels = str(stream.attrs.get("channel_labels", "")).split(",")
+    n_ch = stream.data.shape[1] if stream.data.ndim == 2 else 1
+    if len(labels) != n_ch:
+        labels = [f"ch{i}" for i in range(n_ch)]
+    buf = io.StringIO()
+    buf.write(",".join(["time_s"] + [_csv_text(x) for x in labels]) + "\n")
+    data = stream.data.reshape(len(stream.time), n_ch)
+    if data.dtype.kind in "biuf":
+        np.savetxt(buf, np.hstack([np.asarray(stream.time, float)[:, None], data.astype(float)]), fmt="%.9g",
+                   delimiter=",")
+    else:  # a string stream (markers of another program)
+        for t, row in zip(stream.time, data):
+            buf.write(f"{t:.9g}," + ",".join(_csv_text(v) for v in row) + "\n")
+    _atomic_write_text(path, buf.getvalue())
+
+
 def _csv_text(s: str) -> str:
     s = str(s)
     if any(ch in s for ch in ',"\n\r'):
@@ -188,14 +211,18 @@ def export(data: Sequence[Path | str], *, out: Path | str = "trials.csv", sample
     sample_files: list[Path] = []
     input_set = {f.resolve() for f in inputs}
 
-    def sink(row, samples):
-        path = sdir / sample_csv_name(row)
+    def claim(path: Path) -> Path:
         if path.resolve() in input_set:
             raise InputError(f"--samples: {path} is one of the input data files; refusing to overwrite it")
         if path.exists() and not force:
             raise InputError(f"--samples: {path} exists; --force overwrites it")
-        write_samples_csv(path, row, samples)
         sample_files.append(path)
+        return path
+
+    def sink(row, samples, trial):
+        write_samples_csv(claim(sdir / sample_csv_name(row)), row, samples)
+        for name, stream in trial.load_external().items():  # LSL streams recorded with the trial (docs/lsl.md)
+            write_external_csv(claim(sdir / external_csv_name(row, name)), stream)
 
     if sdir is not None:
         sdir.mkdir(parents=True, exist_ok=True)

@@ -315,7 +315,7 @@ def _read_file(c: _Collector, path: Path, *, include_incomplete: bool, exclude_f
             c.notes.append(f"{where}: {m.n_nonfinite} samples with non-finite values left out of the metrics")
         c.rows.append(row)
         if on_samples is not None:
-            on_samples(row, samples)
+            on_samples(row, samples, trial)
 
 
 def _check_protocols(c: _Collector, allow_mixed: bool) -> None:
@@ -331,12 +331,12 @@ def _check_protocols(c: _Collector, allow_mixed: bool) -> None:
 
 def load_study(data: Sequence[Path | str], *, include_incomplete: bool = False, exclude_fades: bool = False,
                allow_mixed: bool = False,
-               on_samples: Optional[Callable[[dict[str, Any], dict[str, np.ndarray]], None]] = None) -> StudyTable:
+               on_samples: Optional[Callable[..., None]] = None) -> StudyTable:
     """Read the files in ``data`` and compute one row per trial.
 
     ``include_incomplete`` also takes trials with ``complete == False``; ``exclude_fades``
     computes the metrics without the samples flagged ``FLAG_FADING``; ``allow_mixed``
-    combines files of different protocols; ``on_samples(row, samples)`` is called for each
+    combines files of different protocols; ``on_samples(row, samples, trial)`` is called for each
     row with its raw samples (``--samples``).  ``balanced_score`` is normalised over the rows
     returned (:func:`softnash_study.analysis.metrics.balanced_scores`).
 

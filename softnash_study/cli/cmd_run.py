@@ -27,6 +27,13 @@ def run(
     screen: Annotated[Optional[int], typer.Option("--screen", help="Screen index of the participant window.")] = None,
     blind: Annotated[bool, typer.Option("--blind", help="Hide mode names from the console too (double-blind); "
                                                           "the file still records them.")] = False,
+    lsl: Annotated[Optional[bool], typer.Option("--lsl/--no-lsl",
+                                                help="Stream samples and markers on the Lab Streaming Layer and record "
+                                                     "the protocol's lsl.record streams (default: the protocol's "
+                                                     "lsl block).")] = None,
+    lsl_wait: Annotated[bool, typer.Option("--lsl-wait/--no-lsl-wait",
+                                           help="Wait for the protocol's lsl.record streams before the first trial "
+                                                "and refuse without them.")] = True,
 ) -> None:
     """Run a participant's scheduled trials with questionnaires after each; resumes an interrupted session."""
     import math
@@ -37,7 +44,8 @@ def run(
     ui = SessionUI(inp=sys.stdin, out=sys.stdout, err=sys.stderr)
     res = run_session(SessionOptions(protocol=protocol, participant=participant, schedule=schedule, device=device,
                                      data_dir=data, answers=answers, realtime=realtime, display=display,
-                                     fullscreen=fullscreen, screen=screen, blind=blind), ui)
+                                     fullscreen=fullscreen, screen=screen, blind=blind, lsl=lsl,
+                                     lsl_wait=lsl_wait), ui)
     if res.trials:
         from rich.console import Console
         from rich.table import Table

@@ -27,6 +27,7 @@ from typing import Annotated, Literal, Optional, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from softnash_study.config.lsl import Lsl
 from softnash_study.config.yamlio import format_validation_error, parse_yaml, read_text_file
 from softnash_study.errors import ProtocolError
 
@@ -443,6 +444,7 @@ class Protocol(_Model):
     target: Target
     questionnaires: list[QuestionnaireRef] = Field(default_factory=lambda: [QuestionnaireRef(name="soas"), QuestionnaireRef(name="tlx")])
     population: Population = Population()
+    lsl: Optional[Lsl] = Field(None, description="Lab Streaming Layer outlets and recorded streams (docs/lsl.md).")
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "Protocol":

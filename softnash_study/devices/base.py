@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import time
 import warnings
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -136,6 +137,14 @@ class Device(ABC):
         elif n > self.max_force_N:
             f *= self.max_force_N / n
         self._write(f)
+
+    def clock(self) -> float:
+        """Now, on the clock that :meth:`read` stamps its readings with (s).
+
+        The default is ``time.monotonic()`` (Linux CLOCK_MONOTONIC, which is also the
+        Lab Streaming Layer's ``local_clock``); a backend with a clock of its own overrides it.
+        """
+        return time.monotonic()
 
     def info(self) -> DeviceInfo:
         if self._info is None:

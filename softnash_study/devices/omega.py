@@ -221,6 +221,10 @@ class Omega6Device(Device):
         if first is not None and raise_errors:
             raise first
 
+    def clock(self) -> float:
+        """``dhdGetTime()``: the SDK's clock, which stamps every reading (s)."""
+        return float(self._get_time()) if self.is_open else super().clock()
+
     # ----------------------------------------------------------------- 1 kHz path
     def _read(self, position_out: np.ndarray, velocity_out: np.ndarray) -> float:
         rp, rv, dev_id = self._rp, self._rv, self._id

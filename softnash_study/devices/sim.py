@@ -214,6 +214,10 @@ class SimDevice(Device):
         self._k = 0
         self._n = context.n_samples
 
+    def clock(self) -> float:
+        """The simulator's clock since open (what :meth:`read` returns)."""
+        return self._clock() - self._t0
+
     def _read(self, position_out: np.ndarray, velocity_out: np.ndarray) -> float:
         ts = self._clock() - self._t0  # the moment of the reading (before the simulator's own work)
         w = self._world

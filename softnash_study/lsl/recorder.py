@@ -17,13 +17,18 @@ raw ``t_src``, and every ``(t_local, o)`` pair measured during the trial, are st
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass
 from typing import Any, Optional
 
 import numpy as np
 
 OFFSET_EVERY_S = 1.0  # how often the clock offset is re-measured
 MAX_PULL = 8192  # samples per pull_chunk call
+#: at a trial's end, how long to wait for samples stamped before its last servo sample that are
+#: still in flight (network and the sender's chunking); irregular streams wait IRREGULAR_WAIT_S
+LATE_WAIT_S = 0.5
+IRREGULAR_WAIT_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -148,9 +153,20 @@ class InletBuffer:
         self.lost = False
 
     def collect(self, t0: float, t1: float) -> ExternalTrialData:
-        """The samples whose local time lies in ``[t0, t1]``, on the trial clock ``t - t0``."""
-        self.pull()
+        """The samples whose local time lies in ``[t0, t1]``, on the trial clock ``t - t0``.
+
+        Samples stamped before ``t1`` may still be on their way: a regular stream is pulled
+        until one stamped after ``t1`` has arrived (at most :data:`LATE_WAIT_S`).
+        """
         self.measure_offset(timeout=0.5)
+        clock = self._pylsl.local_clock
+        deadline = clock() + (LATE_WAIT_S if self.nominal_rate_hz > 0 else IRREGULAR_WAIT_S)
+        while True:
+            self.pull()
+            latest = self._ts[-1][-1] + self.offsets[-1][1] if self._ts and self.offsets else -np.inf
+            if latest > t1 or self.lost or clock() >= deadline:
+                break
+            time.sleep(0.002)
         if self._ts:
             ts = np.concatenate(self._ts)
             data = np.concatenate(self._data)

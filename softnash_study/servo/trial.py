@@ -55,8 +55,14 @@ class TrialOutcome:
 def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath, trial_index: int, seed: int,
               realtime: bool, stop: StopFlag, on_progress: Optional[Callable[[int, float, float], None]] = None,
               progress_every: int = 100, publish: Optional[Callable[[np.ndarray, np.ndarray, float], None]] = None,
-              publish_every: int = 16, clock=time.perf_counter) -> TrialOutcome:
-    """Run one trial; returns its record (``complete=False`` when it ended early)."""
+              publish_every: int = 16, clock=time.perf_counter, stream=None) -> TrialOutcome:
+    """Run one trial; returns its record (``complete=False`` when it ended early).
+
+    ``stream`` (optional, e.g. the session's LSL stream): ``stream.first_sample(t)`` is called
+    once with the device time stamp of step 0, and ``stream.push_block(k0, k1, timestamps,
+    position, velocity, target, force, human_command, flags)`` every ``stream.every`` steps
+    and once after the last step, with the record arrays (rows ``k0 .. k1-1`` are final).
+    """
     tr, safety = protocol.trial, protocol.safety
     dt = tr.dt
     n = target.position.shape[0]
@@ -74,6 +80,8 @@ def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath
     error: Optional[str] = None
     abort = ""
     m = n
+    pushed = 0  # rows handed to the stream so far
+    every = stream.every if stream is not None else n + 1
     started = now_iso()
     with realtime_section(enabled=realtime) as applied:
         if pacer is not None:
@@ -103,6 +111,12 @@ def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath
             fcm[k] = servo.force_command[0]
             hcm[k] = servo.human_command[0]
             flags[k] = servo.base_flags[k] | servo.flags[0]
+            if stream is not None:
+                if k == 0:
+                    stream.first_sample(timestamps[0])
+                if k + 1 - pushed >= every:
+                    stream.push_block(pushed, k + 1, timestamps, pos, vel, q, frc, hcm, flags)
+                    pushed = k + 1
             if servo.any_fault:
                 abort = "fault: non-finite value or stylus faster than safety.max_velocity_m_s"
                 m = k + 1
@@ -122,6 +136,8 @@ def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath
             device.send_force(np.zeros(3))
         except DeviceError as exc:
             error = str(exc)
+    if stream is not None and pushed < m:
+        stream.push_block(pushed, m, timestamps, pos, vel, q, frc, hcm, flags)
     ended = now_iso()
     time_axis = np.arange(m) * dt
     ts = timestamps[:m]

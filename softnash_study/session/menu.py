@@ -9,7 +9,6 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from softnash_study.clock import now_iso
 from softnash_study.session.ui import SessionUI
 
 
@@ -27,22 +26,21 @@ def between_trials(ui: SessionUI, path: Path, nxt, last_done: Optional[int], tot
         if choice == "n":
             text = ui.ask("note: ")
             if text:
-                storage.append_events(path, [storage.Event(now_iso(), "note", nxt.index, text)])
+                ui.record_event(path, "note", nxt.index, text)
                 ui.experimenter("note saved")
             continue
         if choice == "p":
             t0 = time.monotonic()
-            storage.append_events(path, [storage.Event(now_iso(), "pause", nxt.index, "")])
+            ui.record_event(path, "pause", nxt.index)
             ui.ask("paused; [Enter] to resume: ")
-            storage.append_events(path, [storage.Event(now_iso(), "resume", nxt.index,
-                                                       f"paused {time.monotonic() - t0:.0f} s")])
+            ui.record_event(path, "resume", nxt.index, f"paused {time.monotonic() - t0:.0f} s")
             continue
         if choice == "s":
             reason = ui.ask(f"reason for skipping trial {nxt.index} ({ui.mode(nxt.mode)}): ")
             if not reason:
                 ui.experimenter("a skip needs a reason; not skipped")
                 continue
-            storage.append_events(path, [storage.Event(now_iso(), "skip", nxt.index, reason)])
+            ui.record_event(path, "skip", nxt.index, reason)
             ui.experimenter(f"trial {nxt.index} skipped")
             return "again"
         if choice == "r":
@@ -51,6 +49,8 @@ def between_trials(ui: SessionUI, path: Path, nxt, last_done: Optional[int], tot
                 continue
             reason = ui.ask(f"reason for repeating trial {last_done}: ") or "repeated by the experimenter"
             storage.retire_trial(path, last_done, reason=reason)
+            if ui.streams is not None:
+                ui.streams.marker("repeat", trial=last_done, text=reason)
             ui.experimenter(f"trial {last_done} will run again (the earlier data is kept under /aborted)")
             return "again"
         ui.experimenter(f"unknown choice {choice!r}")

@@ -53,6 +53,8 @@ class SessionOptions:
     interactive: Optional[bool] = None  # None: stdin is a terminal and no --answers
     schedules_dir: Path = Path("schedules")
     blind: bool = False  # hide mode names from the console (double-blind); the file records them
+    lsl: Optional[bool] = None  # None: the protocol's lsl block decides (docs/lsl.md)
+    lsl_wait: bool = True  # wait for (and require) the protocol's lsl.record streams
 
 
 @dataclass
@@ -187,6 +189,10 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
 
     def administer(trial_index: int, names: list[str]) -> dict[str, QuestionnaireResult]:
         """Scripted answers (committed by the caller), or the questionnaires at the terminal."""
+        if ui.streams is not None and answers is not None:
+            for n in names:
+                ui.streams.marker("questionnaire_start", trial=trial_index, questionnaire=n, scripted=True)
+                ui.streams.marker("questionnaire_end", trial=trial_index, questionnaire=n, scripted=True)
         if answers is not None:
             scripted = answers.for_trial(trial_index)
             return {n: scripted[n] for n in names}
@@ -203,6 +209,8 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
         out = {}
         for q in questionnaires:
             if q.name in names:
+                if ui.streams is not None:
+                    ui.streams.marker("questionnaire_start", trial=trial_index, questionnaire=q.name)
                 try:
                     with keyboard_interrupt():
                         out[q.name] = ask_q(q, stdin=ui.inp, stdout=ui.out)
@@ -210,6 +218,8 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                     raise SessionInterrupted(f"{exc}; trial {trial_index} is saved and its open questionnaires are "
                                              "asked first when you run the same command again") from None
                 storage.commit_questionnaires(path, key, {q.name: out[q.name]})
+                if ui.streams is not None:
+                    ui.streams.marker("questionnaire_end", trial=trial_index, questionnaire=q.name)
         return out
 
     # questionnaires left open by an interrupted session come first
@@ -227,9 +237,15 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
     display = _start_display(opts, p, hardware or backend == "mouse", ui)
     device = _open_device(backend, loaded, pid, display)
     _check_stop(stop, "before the first trial")
+    streams = None
+    status = "interrupted"
     try:
         with device:
             info = device.info()
+            # LSL before the file: a required stream that is not there leaves nothing behind
+            streams = _start_streams(opts, p, pid, ui)
+            streams.marker("session_start", study=p.study.name, protocol_sha256=loaded.sha256, blind=ui.blind,
+                           trials=len(planned))
             if new_file is not None:
                 storage.create_participant_file(path, participant=pid, loaded_protocol=loaded, schedule_trials=planned,
                                                 schedule_meta=new_file, simulated=simulated,
@@ -263,7 +279,9 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                 ui.participant(f"\nTrial {nxt.index} of {len(planned)}. Keep the cursor on the target as closely as you "
                                "can, moving naturally. It lasts "
                                f"{p.trial.duration_s:g} seconds.")
-                countdown(ui, display, p.trial.countdown_s if realtime or interactive else 0.0, stop)
+                cd_s = p.trial.countdown_s if realtime or interactive else 0.0
+                streams.marker("countdown", trial=nxt.index, seconds=cd_s)
+                countdown(ui, display, cd_s, stop)
                 _check_stop(stop, f"before trial {nxt.index} (nothing of it was recorded)")
                 if display is not None:
                     display.show_tracking()
@@ -271,17 +289,19 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                 # Ctrl-C sets the flag (as everywhere in the session): the servo loop sends zero
                 # force at the next step, and a second Ctrl-C cannot abort the commit of the
                 # samples (the questionnaires, below, are interruptible and stay open for the resume).
+                stream = streams.trial(device, n_samples=n, trial=nxt.index, mode=nxt.mode, seed=nxt.seed)
                 with sigint_to_flag(stop):
                     with ui.trial_progress(p.trial.duration_s, f"trial {nxt.index} {ui.mode(nxt.mode)}") as upd:
                         outcome = run_trial(device=device, protocol=p, mode=mg, target=target, trial_index=nxt.index,
                                             seed=nxt.seed, realtime=realtime, stop=stop,
                                             on_progress=lambda k, e, f: upd(k * p.trial.dt, e * 1e3, f),
-                                            publish=None if display is None else display.publish)
+                                            publish=None if display is None else display.publish, stream=stream)
                     if outcome.error is not None:
                         # a device error: zero force and release the device before anything else
                         with contextlib.suppress(DeviceError):
                             device.close()
                     rec = outcome.record
+                    streams.finish_trial(rec)
                     rec.attrs["device_backend"] = backend
                     rec.attrs["simulated"] = simulated
                     rec.attrs["released_stylus_grows"] = bool(mg.release.grows)  # the worst case of `gains`
@@ -298,7 +318,7 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                     if not rec.complete:
                         storage.commit_trial(path, rec)
                         reason = rec.attrs.get("abort_reason", "")
-                        storage.append_events(path, [storage.Event(now_iso(), "abort", nxt.index, reason)])
+                        ui.record_event(path, "abort", nxt.index, reason)
                         ui.experimenter(f"trial {nxt.index} {ui.mode(nxt.mode)} stopped after {rec.n_samples} samples: {reason}; "
                                         "saved as incomplete")
                         if outcome.error is not None:
@@ -331,7 +351,11 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                 summary.soas = qs["soas"].score if "soas" in qs else float("nan")
                 summary.tlx = qs["tlx"].score if "tlx" in qs else float("nan")
                 last_done = nxt.index
+            status = "finished"
     finally:
+        if streams is not None:
+            streams.close(status)
+        ui.streams = None
         if display is not None:
             display.close()
     result.finished = storage.session_state(path, questionnaire_names=qnames).finished
@@ -353,6 +377,17 @@ def refuse_active_modes(gains, p, modes: list[str], *, hardware: bool, ui: Sessi
                          "release test (`softnash device check --release-test MODE`); nothing was written")
     ui.experimenter(f"warning: {names} would drive a released stylus with zero device damping; running it because "
                     "the protocol sets safety.allow_active_modes: true")
+
+
+def _start_streams(opts: SessionOptions, p, pid: str, ui: SessionUI):
+    """The session's LSL outlets and recorded inlets (docs/lsl.md), or a do-nothing stand-in."""
+    from softnash_study.session.streaming import SessionStreams
+
+    enabled = opts.lsl if opts.lsl is not None else bool(p.lsl is not None and p.lsl.enabled)
+    streams = SessionStreams.start(enabled=enabled, protocol=p, participant=pid, blind=ui.blind, wait=opts.lsl_wait,
+                                   say=ui.experimenter)
+    ui.streams = streams if streams.enabled else None
+    return streams
 
 
 def _start_display(opts: SessionOptions, p, hardware: bool, ui: SessionUI):

@@ -31,6 +31,16 @@ class SessionUI:
         self.inp, self.out, self.err = inp, out, err
         self.interactive = interactive
         self.blind = blind
+        self.streams = None  # the session's SessionStreams (LSL markers), set by the runner
+
+    def record_event(self, path, kind: str, trial_index, text: str = "") -> None:
+        """Log an experimenter event to the file's ``/events`` (and as an LSL marker when streaming)."""
+        from softnash_study import storage
+        from softnash_study.clock import now_iso
+
+        storage.append_events(path, [storage.Event(now_iso(), kind, trial_index, text)])
+        if self.streams is not None:
+            self.streams.marker(kind, trial=trial_index, text=text)
 
     def mode(self, name: str) -> str:
         """A mode's name for the console: hidden in a double-blind session (the file records it)."""

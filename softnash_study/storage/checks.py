@@ -12,6 +12,7 @@ import numpy as np
 from softnash_study.errors import InputError
 from softnash_study.ids import check_participant_id
 from softnash_study.records import SAMPLE_FIELDS, QuestionnaireResult, TrialRecord
+from softnash_study.storage.external import check_external
 from softnash_study.storage.layout import (
     ABORTED_ATTRS, ALL_FIELDS, EVENT_KINDS, Event, MODE_NAME, QUESTIONNAIRE_ATTRS, QUESTIONNAIRE_NAME,
     TRIAL_ATTRS, _INT64, _validate_attrs,
@@ -95,6 +96,7 @@ def _check_record(record: Any) -> dict[str, np.ndarray]:
         elif arr.shape[0] != n:
             raise InputError(f"record.samples[{name!r}] has {arr.shape[0]} samples, 'time' and the others {n}")
         arrays[name] = arr
+    check_external(record.external)
     return arrays
 
 

@@ -11,8 +11,9 @@ import h5py
 import numpy as np
 
 from softnash_study.errors import InputError, StorageError
-from softnash_study.records import QuestionnaireResult, TrialRecord, trial_key
+from softnash_study.records import ExternalStream, QuestionnaireResult, TrialRecord, trial_key
 from softnash_study.storage.atomic import PathLike, _one_line
+from softnash_study.storage.external import GROUP as EXTERNAL_GROUP, read_external
 from softnash_study.storage.layout import (
     ABORTED_ATTRS, ABORTED_NAME, ALL_FIELDS, Event, NO_TRIAL, PlannedTrial, QUESTIONNAIRE_ATTRS, TRIAL_ATTRS,
     _attrs_dict,
@@ -66,6 +67,7 @@ class StoredTrial:
     group: str
     n_samples: int
     fields: list[str]
+    external: list[str] = field(default_factory=list)  # names of the LSL streams recorded with the trial
 
     def load_samples(self, fields: Optional[Sequence[str]] = None) -> dict[str, np.ndarray]:
         """Read sample datasets (all of them when ``fields`` is None) in their stored dtype."""
@@ -86,13 +88,30 @@ class StoredTrial:
         except (OSError, KeyError, ValueError, RuntimeError) as exc:
             raise StorageError(f"{self.path}: damaged: cannot read samples of {self.group} ({_one_line(exc)})") from None
 
+    def load_external(self) -> dict[str, ExternalStream]:
+        """The external (LSL) streams recorded with this trial (docs/lsl.md); empty when none."""
+        if not self.external:
+            return {}
+        try:
+            with h5py.File(self.path, "r") as f:
+                if self.group not in f:
+                    raise StorageError(f"{self.path}: trial group {self.group} is no longer in the file "
+                                       "(moved by a later commit)")
+                return read_external(f[self.group])
+        except StorageError:
+            raise
+        except (OSError, KeyError, ValueError, RuntimeError) as exc:
+            raise StorageError(f"{self.path}: damaged: cannot read external streams of {self.group} "
+                               f"({_one_line(exc)})") from None
+
     def to_record(self) -> TrialRecord:
         """The stored trial as a :class:`TrialRecord` (samples loaded, extra attributes in ``attrs``)."""
         a = self.attrs
         extra = {k: v for k, v in a.items() if k not in TRIAL_ATTRS and k not in ABORTED_ATTRS}
         return TrialRecord(trial_index=self.trial_index, mode=self.mode, kind=self.kind, tau=self.tau,
                            seed=self.seed, complete=self.complete, started=str(a["started"]), ended=str(a["ended"]),
-                           sample_rate_hz=float(a["sample_rate_hz"]), samples=self.load_samples(), attrs=extra)
+                           sample_rate_hz=float(a["sample_rate_hz"]), samples=self.load_samples(), attrs=extra,
+                           external=self.load_external())
 
 
 @dataclass
@@ -143,12 +162,14 @@ def _read_trial(g: h5py.Group, *, path: Path) -> StoredTrial:
                 response_times_s=[float(x) for x in qa["response_times_s"]], score=float(qa["score"]),
                 scripted=bool(qa["scripted"]), complete=bool(qa["complete"]),
                 reverse_scored=[bool(x) for x in qa["reverse_scored"]], attrs=extra)
-    fields = [k for k in ALL_FIELDS if k in g] + sorted(k for k in g if k not in ALL_FIELDS and k != "questionnaires")
+    fields = [k for k in ALL_FIELDS if k in g] + sorted(k for k in g if k not in ALL_FIELDS
+                                                        and k not in ("questionnaires", EXTERNAL_GROUP))
+    external = sorted(g[EXTERNAL_GROUP].keys()) if EXTERNAL_GROUP in g else []
     return StoredTrial(key=trial_key(int(attrs["trial_index"]), str(attrs["mode"])),
                        trial_index=int(attrs["trial_index"]), mode=str(attrs["mode"]), kind=str(attrs["kind"]),
                        tau=float(attrs["tau"]), seed=int(attrs["seed"]), complete=bool(attrs["complete"]),
                        attrs=attrs, questionnaires=qs, path=path, group=g.name, n_samples=int(attrs["n_samples"]),
-                       fields=fields)
+                       fields=fields, external=external)
 
 
 def _read_events(f: h5py.File) -> list[Event]:

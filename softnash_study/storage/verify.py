@@ -12,6 +12,7 @@ import h5py
 from softnash_study.errors import StorageError
 from softnash_study.records import SAMPLE_FIELDS, SCHEMA_VERSION, trial_key
 from softnash_study.storage.atomic import PathLike, _one_line
+from softnash_study.storage.external import GROUP, external_problems
 from softnash_study.storage.layout import (
     ABORTED_NAME, Event, HDF5_SIGNATURE, QUESTIONNAIRE_ATTRS, REQUIRED_ROOT_ATTRS, TRIAL_ATTRS, _py,
 )
@@ -64,6 +65,9 @@ def _trial_problems(g: h5py.Group, *, where: str, expect_key: Optional[str]) -> 
         out.append(f"damaged: {where} holds trial {key}")
     present = set()
     for name, obj in g.items():
+        if name == GROUP:
+            out += external_problems(obj, where=where)
+            continue
         if name == "questionnaires":
             if not isinstance(obj, h5py.Group):
                 out.append(f"damaged: {where}/questionnaires is not a group")

@@ -51,6 +51,7 @@ from softnash_study.storage.layout import (
     ABORTED_NAME, ALL_FIELDS, AUTO, DEFAULT_GZIP_LEVEL, EVENT_KINDS, Event, NO_TRIAL, _chunk_rows,
     _file_filters, _filters, _set_attrs,
 )
+from softnash_study.storage.external import write_external
 from softnash_study.storage.read import _schedule
 from softnash_study.storage.verify import _check_structure, _open_read
 
@@ -195,6 +196,7 @@ def _store_trial(f: h5py.File, record: TrialRecord, arrays: dict[str, np.ndarray
         d = g.create_dataset(name, data=arr, maxshape=(None,) + trailing, chunks=(rows,) + trailing, **filters)
         d.attrs["unit"] = unit
         d.attrs["description"] = desc
+    write_external(g, record.external, filters)
     for q in questionnaires.values():
         _write_questionnaire(g, q)
 

@@ -131,7 +131,7 @@ def test_external_stream_is_recorded_on_the_trial_clock():
         stop.set()
         th.join(2)
     assert ext.name == name and ext.type == "EMG" and ext.data.shape[1] == 8
-    assert 0.45 * 2000 < ext.data.shape[0] <= 0.5 * 2000 + 2
+    assert 0.9 * (t1 - t0) * 2000 < ext.data.shape[0] <= (t1 - t0) * 2000 + 2
     assert ext.time[0] >= 0 and ext.time[-1] <= t1 - t0 + 1e-9
     assert np.all(np.diff(ext.time) > 0)
     # same clock on one machine: the mapped local time equals the sender's stamp to well within 2 ms
