@@ -106,18 +106,24 @@ class Tally:
             return self.kills >= MIN_KILLS
 
 
-def run_once(cmd, cwd, signum, delay_from_start: float | None, delay_from_work: float | None):
+TRIAL_START = re.compile(r"\] trial \d+/\d+: mode")
+
+
+def run_once(cmd, cwd, signum, delay_from_start: float | None, delay_from_work: float | None, after_trials: int = 0):
     """Run the session; send ``signum`` after the delay (from spawn, or from the line that
-    says the session has opened its device).  Returns (returncode, stderr, in_trial)."""
+    says the session has opened its device, or with ``after_trials`` = k from the k-th line
+    that says a trial starts).  Returns (returncode, stderr, in_trial)."""
     proc = subprocess.Popen(cmd, cwd=cwd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     lines: list[str] = []
     started = threading.Event()
 
     def read():
+        trials = 0
         for line in proc.stderr:
             lines.append(line)
-            if "] device:" in line:
+            trials += bool(TRIAL_START.search(line))
+            if ("] device:" in line and after_trials == 0) or (after_trials and trials == after_trials):
                 started.set()
         started.set()
 
@@ -185,11 +191,13 @@ def run_participant(index: int, work: Path, protocol: Path, answers: Path, tally
             # the work left: ~0.45 s per trial (0.3 s in real time + commits)
             left = 3 if not path.exists() else 3 - len(storage.session_state(path, questionnaire_names=QNAMES).complete)
             if signum == signal.SIGKILL and rng.random() < 0.2:
-                delays = (rng.uniform(0.0, 1.6), None)  # also during start-up and file creation
+                delays = (rng.uniform(0.0, 1.6), None, 0)  # also during start-up and file creation
             else:
-                delays = (None, rng.uniform(0.0, 0.45 * left + 0.1))  # during the session's work
+                # during the session's work: a random moment after the k-th trial of this run starts
+                # (k = 0: after the device opened), so that the kills land in trials however slow the machine is
+                delays = (None, rng.uniform(0.0, 0.45), rng.randint(0, max(left, 1)))
         else:
-            signum, delays = None, (None, None)
+            signum, delays = None, (None, None, 0)
         before = path.read_bytes() if path.exists() else None
         code, err, in_trial = run_once(cmd, work, signum, *delays)
         with tally.lock:

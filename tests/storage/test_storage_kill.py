@@ -115,8 +115,9 @@ def child(path: Path, n: int) -> None:
 # --------------------------------------------------------------------------- parent
 
 
-def run_child(path: Path, delay_s: float | None) -> tuple[list[str], bool]:
-    """Run the child; SIGKILL it ``delay_s`` after it reports ready (None: let it finish)."""
+def run_child(path: Path, delay_s: float | None, after: str = "ready") -> tuple[list[str], bool]:
+    """Run the child; SIGKILL it ``delay_s`` after it prints ``after`` (``ready``: imports done;
+    ``created``: the file exists, commits follow) (None: let it finish)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen([sys.executable, __file__, "child", str(path), str(N_TRIALS)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
@@ -126,7 +127,9 @@ def run_child(path: Path, delay_s: float | None) -> tuple[list[str], bool]:
     def read() -> None:
         for line in proc.stdout:
             lines.append(line.strip())
-            ready.set()
+            if lines[-1] == after:
+                ready.set()
+        ready.set()
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
@@ -211,7 +214,8 @@ def test_sigkill_at_random_moments_loses_no_commit(tmp_path):
         printed: list[str] = []
         for _ in range(200):
             delay = rng.uniform(0.0, 0.5) if more() else None
-            lines, killed = run_child(path, delay)
+            # mostly timed from the file's creation, so the kills land in commits however slow the machine is
+            lines, killed = run_child(path, delay, after="ready" if rng.random() < 0.2 else "created")
             kills += killed
             mid_commit += killed and storage.tmp_path(path).exists()
             printed += lines
