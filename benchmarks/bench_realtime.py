@@ -8,7 +8,11 @@ of ms, so the two are measured back to back (alternating) and printed side by si
 The servo trial runs once per ``--passivity`` setting in every round (default: off, observe
 and control), so the passivity observer's cost is measured against the same bare loop.
 
-    python benchmarks/bench_realtime.py [--seconds 5] [--rounds 2] [--passivity off,observe,control]
+    python benchmarks/bench_realtime.py [--seconds 5] [--rounds 2] [--passivity off,observe,control] [--display] [--lsl]
+
+``--lsl`` adds a servo trial with Lab Streaming Layer streaming on (the session's
+``softnash-samples`` outlet fed through the shared-memory ring, with a consumer in
+another process, as LabRecorder would be), so LSL on and off compare in the same run. (LSL: benchmark with LSL on and off in one run (bench_realtime --lsl), README figures, data-format and README docs, protocol-block tests; a recorded stream's in-flight samples are waited for at trial end)
 """
 
 from __future__ import annotations
@@ -44,16 +48,56 @@ def bare_loop(n: int, dt: float) -> np.ndarray:
     return ts
 
 
-def servo_trial(p, mode, n: int, seed: int, publish=None):
+def servo_trial(p, mode, n: int, seed: int, publish=None, streams=None):
     g = compute_gains(p).mode(mode)
     target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt, seed=seed)
     params = draw_participant(p.population, seed)
     op = prepare_operator_trial(protocol=p, params=params, mode=g, target=target, trial_seed=seed)
     with SimDevice(max_force_N=p.safety.max_force_N, protocol=p, participant_seed=seed, clock=time.perf_counter) as dev:
         dev.prepare_trial(TrialContext(operator=op, target=target.position, n_samples=n, chunk=chunk_length(p)))
+        stream = None if streams is None else streams.trial(dev, n_samples=n, trial=1, mode=mode, seed=seed)
         out = run_trial(device=dev, protocol=p, mode=g, target=target, trial_index=1, seed=seed, realtime=True,
-                        stop=StopFlag(), publish=publish)
+                        stop=StopFlag(), publish=publish, stream=stream)
+        if streams is not None:
+            streams.finish_trial(out.record)
     return out.record
+
+
+CONSUMER = """
+import pylsl
+pylsl.set_config_content("[log]\\nlevel = -3\\n")
+info = pylsl.resolve_bypred("name='softnash-samples' and starts-with(source_id,'softnash-BENCH-')", timeout=30)[0]
+inlet = pylsl.StreamInlet(info, max_buflen=60)
+inlet.open_stream(timeout=10)
+print("ready", flush=True)
+got = 0
+while True:
+    d, t = inlet.pull_chunk(timeout=1.0, max_samples=4096)
+    got += len(t)
+    if not t and got:  # nothing for a second after data: the trial is over
+        break
+print(got, flush=True)
+"""
+
+
+def lsl_trial(p, n: int, seed: int):
+    """One servo trial with the session's LSL streams on and a consumer process pulling them."""
+    import subprocess
+
+    from softnash_study.session.streaming import SessionStreams
+
+    streams = SessionStreams.start(enabled=True, protocol=p, participant="BENCH", blind=False, wait=False,
+                                   say=lambda s: None)
+    consumer = subprocess.Popen([sys.executable, "-c", CONSUMER], stdout=subprocess.PIPE, text=True)
+    assert consumer.stdout.readline().strip() == "ready"
+    try:
+        rec = servo_trial(p, "NASH_2", n, seed=seed, streams=streams)
+        stats = streams._lsl.sync()
+    finally:
+        streams.close("finished")
+    out, _ = consumer.communicate(timeout=30)
+    stats["received"] = int(out.strip() or 0)
+    return rec, stats
 
 
 POOLED: dict[str, list[np.ndarray]] = {}
@@ -74,6 +118,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--display", action="store_true", help="also run the servo trial with the participant display on")
     ap.add_argument("--passivity", default="off,observe,control", help="comma-separated safety.passivity settings")
+    ap.add_argument("--lsl", action="store_true", help="also run the servo trial with LSL streaming on")
     args = ap.parse_args()
     p = load_protocol(args.protocol).protocol
     p = p.model_copy(update={"trial": p.trial.model_copy(update={"duration_s": args.seconds})})
@@ -97,6 +142,11 @@ def main() -> None:
                 rec = servo_trial(p, "NASH_2", n, seed=r + 1, publish=disp.publish)
             print(row(f"round {r + 1}: servo trial + display", rec.samples["timestamps"],
                       int(rec.attrs["timing_late_count"]), "servo trial + display"))
+        if args.lsl:
+            rec, stats = lsl_trial(p, n, seed=r + 1)
+            print(row(f"round {r + 1}: servo trial + LSL", rec.samples["timestamps"],
+                      int(rec.attrs["timing_late_count"]), "servo trial + LSL")
+                  + f"  (consumer got {stats['received']}/{n}, lost {stats['rows_lost']})")
     print("pooled over the rounds:")
     for kind, parts in POOLED.items():
         d = np.concatenate(parts) * 1e6
