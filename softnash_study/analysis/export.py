@@ -159,7 +159,7 @@ def write_external_csv(path: Path, stream) -> None:
     else:  # a string stream (markers of another program)
         for t, row in zip(stream.time, data):
             buf.write(f"{t:.9g}," + ",".join(_csv_text(v) for v in row) + "\n")
-    _atomic_write_text(path, buf.getvalue())
+    atomic_write_text(path, buf.getvalue())
 
 
 def _csv_text(s: str) -> str:

@@ -85,8 +85,12 @@ class Listener(threading.Thread):
     def run(self):
         try:
             inlets = {}
-            for key, name in (("samples", "softnash-samples"), ("markers", "softnash-markers"), ("emg", self.emg_name)):
-                infos = pylsl.resolve_byprop("name", name, timeout=90)
+            # this session's outlets only (another test's may linger): source_id names the participant
+            mine = "starts-with(source_id,'softnash-L01-')"
+            for key, pred in (("samples", f"name='softnash-samples' and {mine}"),
+                              ("markers", f"name='softnash-markers' and {mine}"), ("emg", f"name='{self.emg_name}'")):
+                infos = pylsl.resolve_bypred(pred, timeout=90)
+                name = pred
                 assert infos, f"{name} never appeared"
                 inlet = pylsl.StreamInlet(infos[0], max_buflen=120)
                 inlet.open_stream(timeout=10)
