@@ -10,11 +10,15 @@ but a marker is answered on the same pipe.  The process exits when the pipe clos
 
 from __future__ import annotations
 
+import time
+
 from softnash_study.lsl.recorder import InletBuffer, resolve
 from softnash_study.lsl.ring import SampleRing
 from softnash_study.lsl.streams import ROW_WIDTH, load_pylsl, markers_info, samples_info
 
 POLL_S = 0.004
+#: how long connected consumers get to receive the last samples and markers before the outlets go
+LINGER_S = 0.5
 
 
 class _Pusher:
@@ -81,6 +85,8 @@ def lsl_main(ring_name: str, capacity: int, conn, options: dict) -> None:
                 conn.send(("synced", pusher.stats()))
             elif kind == "close":
                 pusher.drain()
+                if outlet.have_consumers() or markers.have_consumers():
+                    time.sleep(LINGER_S)  # liblsl sends from its own threads; destroying an outlet drops what is queued
                 conn.send(("closed", pusher.stats()))
                 return
     except (EOFError, OSError, KeyboardInterrupt):  # the session went away
