@@ -11,8 +11,9 @@ def print_report(res: CalibrationResult, console) -> None:
     from rich.table import Table
 
     p = res.problem
-    t = Table(title=f"fitted values (loss {res.loss:.4g}; {res.requested} evaluations, {res.evaluations} simulated "
-                    f"in this run, {res.wall_s:.1f} s)")
+    extra = 2 * len(p.params)
+    t = Table(title=f"fitted values (loss {res.loss:.4g}; {res.requested} optimiser evaluations + {extra} for the "
+                    f"sensitivity, {res.evaluations} of them simulated in this run, {res.wall_s:.1f} s)")
     for c in ("path", "value", "bounds", "+-2 sd", "flags"):
         t.add_column(c, justify="left" if c in ("path", "flags") else "right")
     for j, par in enumerate(p.params):
@@ -31,7 +32,10 @@ def print_report(res: CalibrationResult, console) -> None:
                   g(r["simulated"]), g(r["z"]), "yes" if r["within"] else "no")
     console.print(f)
     weak = [par.path for par, ok in zip(p.params, res.sensitivity.pinned) if not ok]
+    plain = dict(highlight=False, markup=False)
     if weak:
-        console.print(f"The targets do not pin down: {', '.join(weak)} (their +-2 sd interval is wider than half the bounds).")
-    console.print(f"calibrated protocol: {res.out}\nreport: {res.folder}/fit_table.csv, sensitivity.csv, "
-                  f"{', '.join(x.name for x in res.figures)}")
+        console.print(f"The targets do not pin down: {', '.join(weak)} "
+                      "(their +-2 sd interval is wider than half the bounds).", **plain)
+    console.print(f"calibrated protocol: {res.out}", **plain)
+    console.print(f"report: {res.folder}/fit_table.csv, sensitivity.csv, {', '.join(x.name for x in res.figures)}",
+                  **plain)

@@ -38,7 +38,9 @@ def calibrate(
         task = prog.add_task("fit", total=budget, best="-")
 
         def update(problem) -> None:
-            prog.update(task, completed=min(problem.lookups, budget), best=f"{problem.best:.4g}")
+            # the optimiser's evaluations, then two per free value for the sensitivity at the optimum
+            prog.update(task, completed=problem.lookups, total=budget + 2 * len(problem.params),
+                        best=f"{problem.best:.4g}")
 
         res = run(protocol, target=target, free=free, studies=studies, participants=participants, seed=seed,
                   budget=budget, out=out, hold_out=hold_out, on_eval=update)
