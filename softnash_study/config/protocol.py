@@ -28,6 +28,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from softnash_study.config.lsl import Lsl
+from softnash_study.config.protocol_base import Range, _is_numeric, _Model, _no_bools, _ordered_range  # noqa: F401 (re-exported)
+from softnash_study.config.tuning import Tuning
 from softnash_study.config.yamlio import format_validation_error, parse_yaml, read_text_file
 from softnash_study.errors import ProtocolError
 
@@ -40,20 +42,10 @@ DEVICE_FORCE_LIMIT_N = {"sim": OMEGA6_MAX_FORCE_N, "omega6": OMEGA6_MAX_FORCE_N,
 MODE_NAME = re.compile(r"^[A-Z][A-Z0-9_]*$")
 QUESTIONNAIRE_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 
-def _is_numeric(annotation) -> bool:
-    """True for float/int annotations and unions or lists of them (not bool)."""
-    import typing
-
-    if annotation in (float, int):
-        return True
-    args = typing.get_args(annotation)
-    return bool(args) and any(_is_numeric(a) for a in args if a is not type(None))
-
 
 # A weight is a scalar (times I3), a 3-vector (diagonal) or a 3x3 matrix.
 Weight3 = Union[float, list[float], list[list[float]]]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-Range = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 
 def as_matrix3(value: Weight3, *, field: str) -> np.ndarray:
@@ -82,32 +74,6 @@ def as_vector3(value: Union[float, list[float]]) -> np.ndarray:
     return arr.copy()
 
 
-def _no_bools(value):
-    """YAML's true/false must not pass for 1/0 in a number field."""
-    if isinstance(value, bool):
-        raise ValueError("must be a number, not true/false")
-    if isinstance(value, list):
-        for v in value:
-            _no_bools(v)
-    return value
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _refuse_bools_for_numbers(cls, data):
-        if isinstance(data, dict):
-            for name, field in cls.model_fields.items():
-                if name in data and isinstance(data[name], (bool, list)) and _is_numeric(field.annotation):
-                    try:
-                        _no_bools(data[name])
-                    except ValueError as exc:
-                        raise ValueError(f"{name}: {exc}") from None
-        return data
-
-
 def _check_weight(value: Weight3, *, positive_definite: bool, symmetric: bool = True) -> Weight3:
     m = as_matrix3(value, field="")
     if not np.all(np.isfinite(m)):
@@ -131,13 +97,6 @@ def _positive_vec(value: Union[float, list[float]]) -> Union[float, list[float]]
     return value
 
 
-def _ordered_range(value: list[float]) -> list[float]:
-    lo, hi = value
-    if not (math.isfinite(lo) and math.isfinite(hi)):
-        raise ValueError("must be finite")
-    if lo > hi:
-        raise ValueError("must be [low, high] with low <= high")
-    return value
 
 
 # --------------------------------------------------------------------------- study
@@ -445,6 +404,7 @@ class Protocol(_Model):
     questionnaires: list[QuestionnaireRef] = Field(default_factory=lambda: [QuestionnaireRef(name="soas"), QuestionnaireRef(name="tlx")])
     population: Population = Population()
     lsl: Optional[Lsl] = Field(None, description="Lab Streaming Layer outlets and recorded streams (docs/lsl.md).")
+    tuning: Optional[Tuning] = Field(None, description="Online tuning of tau per participant (docs/tuning.md); absent: fixed modes only.")
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "Protocol":
@@ -461,6 +421,8 @@ class Protocol(_Model):
         for j, name in enumerate(q):
             if name in q[:j]:
                 raise ValueError(f"questionnaires[{j}].name: must be unique (also questionnaires[{q.index(name)}].name)")
+        if self.tuning is not None:
+            self.tuning.check_against(mode_names=names, questionnaires=q)
         return self
 
     def mode(self, name: str) -> Mode:

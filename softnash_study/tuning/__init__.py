@@ -1,0 +1,1 @@
+"""Personalised softness: tune tau per participant online (see docs/tuning.md)."""
