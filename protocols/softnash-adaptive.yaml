@@ -15,7 +15,7 @@ study:
     recommended tau and 2 with the classic fixture (counterbalanced).
 
 trial:
-  duration_s: 5                 # short trials for pilots, demos and tests
+  duration_s: 20                # long enough for the excursions that make conflict (3-6 a minute)
   sample_rate_hz: 1000          # paper: assistive forces rendered at ~1 kHz
   fade_in_s: 0.5                # paper: "fade forces smoothly at trial boundaries"
   fade_out_s: 0.5
@@ -89,7 +89,7 @@ population: {}                  # simulated participants: defaults, see docs/sim
 tuning:                         # online tuning of tau per participant (docs/tuning.md)
   parameter:
     name: tau
-    range: [0.1, 20.0]          # the paper's modes span tau = 0 .. 10; 0.1 .. 20 on a log scale
+    range: [0.1, 20.0]          # the paper's modes span tau = 0 .. 8; 0.1 .. 20 on a log scale
     log_scale: true             # softness acts multiplicatively (S tau against R_r)
     grid_points: 201            # the acquisition is maximised on this fixed grid
   tuning_trials: 10             # trials whose tau the optimiser chooses

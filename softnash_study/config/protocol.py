@@ -25,10 +25,10 @@ from pathlib import Path
 from typing import Annotated, Literal, Optional, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from softnash_study.config.lsl import Lsl
-from softnash_study.config.protocol_base import Range, _is_numeric, _Model, _no_bools, _ordered_range  # noqa: F401 (re-exported)
+from softnash_study.config.protocol_base import Range, _Model, _ordered_range
 from softnash_study.config.tuning import Tuning
 from softnash_study.config.yamlio import format_validation_error, parse_yaml, read_text_file
 from softnash_study.errors import ProtocolError
@@ -41,7 +41,6 @@ DEVICE_FORCE_LIMIT_N = {"sim": OMEGA6_MAX_FORCE_N, "omega6": OMEGA6_MAX_FORCE_N,
 
 MODE_NAME = re.compile(r"^[A-Z][A-Z0-9_]*$")
 QUESTIONNAIRE_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
-
 
 # A weight is a scalar (times I3), a 3-vector (diagonal) or a 3x3 matrix.
 Weight3 = Union[float, list[float], list[list[float]]]
