@@ -6,6 +6,13 @@ tests that need it fail loudly instead of being skipped.  :class:`FakeDhd` reads
 fake's call log and last force; the pytest fixture :func:`fake_dhd` points
 ``SOFTNASH_DHD_LIB`` at the fake, clears every ``FAKE_DHD_*`` variable and resets the
 fake (``tests/conftest.py`` makes it available to every test).
+
+The fake models the SDK's documented firmware behaviour (the watchdog, the velocity
+estimator's window, RESET mode, force-off causes, motor saturation, a host stall on
+request); :class:`FakeDhd` reads that state back (:meth:`FakeDhd.force_stats`,
+:meth:`FakeDhd.force_off_info`) and drives it (:meth:`FakeDhd.force_off`,
+:meth:`FakeDhd.calibrate`, :meth:`FakeDhd.stall_next`).  See the comment at the top of
+``tests/fake_dhd/fake_dhd.c`` for the model and its sources.
 """
 
 from __future__ import annotations
@@ -47,7 +54,7 @@ def library_path(variant: str = "default") -> str:
     out = out_dir / "libdhd.so"
     flags = {"default": [], "no_watchdog": ["-DFAKE_DHD_NO_WATCHDOG"]}[variant]
     cmd = [gcc, "-shared", "-fPIC", "-O1", "-Wall", "-std=c11", *flags, f"-I{SOURCE_DIR}", "-o", str(out),
-           str(SOURCE), "-lm"]
+           str(SOURCE), "-lm", "-lpthread"]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(f"compiling the fake libdhd failed ({' '.join(cmd)}):\n{res.stderr}")
@@ -75,6 +82,18 @@ def parse_log(text: str) -> list[Call]:
     return calls
 
 
+class ForceStats(NamedTuple):
+    applied: int
+    dropped: int
+    saturated: int
+    max_gap_s: float
+
+
+#: DHD_FORCE_OFF_* (dhdc.h)
+FORCE_OFF_NONE, FORCE_OFF_BUTTON, FORCE_OFF_VELOCITY, FORCE_OFF_WATCHDOG = 0, 1, 2, 3
+FORCE_OFF_SOFTWARE, FORCE_OFF_USBDISCN, FORCE_OFF_DEADMAN = 4, 5, 6
+
+
 class FakeDhd:
     """Handle on the fake library (the same dlopen handle the backend gets for the same path)."""
 
@@ -87,6 +106,19 @@ class FakeDhd:
         self.lib.fakeDhdLastForce.restype = ctypes.c_int
         self.lib.fakeDhdLastForce.argtypes = [ctypes.POINTER(ctypes.c_double)]
         self.lib.fakeDhdIsOpen.restype = ctypes.c_int
+        c_long_p, c_double_p, c_int_p = (ctypes.POINTER(t) for t in (ctypes.c_long, ctypes.c_double, ctypes.c_int))
+        self.lib.fakeDhdForceStats.restype = None
+        self.lib.fakeDhdForceStats.argtypes = [c_long_p, c_long_p, c_long_p, c_double_p]
+        self.lib.fakeDhdForceOffInfo.restype = ctypes.c_int
+        self.lib.fakeDhdForceOffInfo.argtypes = [c_int_p, c_double_p]
+        self.lib.fakeDhdForceOff.restype = None
+        self.lib.fakeDhdForceOff.argtypes = [ctypes.c_int]
+        self.lib.fakeDhdCalibrate.restype = None
+        self.lib.fakeDhdStallNext.restype = None
+        self.lib.fakeDhdStallNext.argtypes = [ctypes.c_double]
+        self.lib.fakeDhdSetButton.restype = None
+        self.lib.fakeDhdSetButton.argtypes = [ctypes.c_uint]
+        self.lib.fakeDhdNow.restype = ctypes.c_double
 
     def reset(self) -> None:
         self.lib.fakeDhdReset()
@@ -111,6 +143,39 @@ class FakeDhd:
 
     def is_open(self) -> bool:
         return bool(self.lib.fakeDhdIsOpen())
+
+    def force_stats(self) -> ForceStats:
+        """Force commands since the open: applied, dropped (forces off), saturated, and the
+        longest gap between two commands while forces were on (s)."""
+        a, d, s = ctypes.c_long(), ctypes.c_long(), ctypes.c_long()
+        g = ctypes.c_double()
+        self.lib.fakeDhdForceStats(ctypes.byref(a), ctypes.byref(d), ctypes.byref(s), ctypes.byref(g))
+        return ForceStats(a.value, d.value, s.value, g.value)
+
+    def force_off_info(self) -> tuple[bool, int, float]:
+        """``(forces on, DHD_FORCE_OFF_* cause, monotonic time forces went off)``."""
+        cause, t = ctypes.c_int(), ctypes.c_double()
+        on = self.lib.fakeDhdForceOffInfo(ctypes.byref(cause), ctypes.byref(t))
+        return bool(on), cause.value, t.value
+
+    def force_off(self, cause: int) -> None:
+        """Forces off now, for ``cause`` (1 button, 2 velocity threshold, 5 USB disconnect, ...)."""
+        self.lib.fakeDhdForceOff(cause)
+
+    def calibrate(self) -> None:
+        """The experimenter puts the handle into its calibration position (RESET mode ends)."""
+        self.lib.fakeDhdCalibrate()
+
+    def stall_next(self, ms: float) -> None:
+        """The next dhdSetForce returns only after ``ms`` (a host stall)."""
+        self.lib.fakeDhdStallNext(ms)
+
+    def set_button(self, mask: int) -> None:
+        self.lib.fakeDhdSetButton(mask)
+
+    def now(self) -> float:
+        """The fake's clock (CLOCK_MONOTONIC), comparable with time.monotonic()."""
+        return self.lib.fakeDhdNow()
 
 
 @pytest.fixture

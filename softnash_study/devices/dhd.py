@@ -64,7 +64,40 @@ DHD_ERROR_NAMES = (
     "DHD_ERROR_NOT_ENABLED", "DHD_ERROR_DEVICE_IN_USE", "DHD_ERROR_INVALID", "DHD_ERROR_NO_REGULATION",
 )
 DHD_ERROR_NOT_AVAILABLE = 6
+DHD_ERROR_TIMEOUT = 7
 DHD_ERROR_NOT_IMPLEMENTED = 10
+
+#: positive, non-error returns: the TimeGuard skipped a needless transfer; the force was
+#: scaled down to what the motors can give (the force applied is less than commanded)
+DHD_TIMEGUARD = 1
+DHD_MOTOR_SATURATED = 2
+
+#: dhdGetStatus: the buffer is DHD_MAX_STATUS ints (17 in SDK 3.17; sized generously
+#: here, since newer SDKs add entries) and these indices (dhdc.h "status codes")
+DHD_MAX_STATUS = 17
+STATUS_BUFFER = 32
+DHD_STATUS_NAMES = ("power", "connected", "started", "reset", "idle", "force", "brake", "torque",
+                    "wrist_detected", "error", "gravity", "timeguard", "wrist_init", "redundancy",
+                    "force_off_cause", "locks", "axis_checked")
+DHD_STATUS_RESET = 3
+DHD_STATUS_FORCE = 5
+DHD_STATUS_BRAKE = 6
+DHD_STATUS_FORCE_OFF_CAUSE = 14
+
+#: causes for the FORCE OFF state (dhdc.h DHD_FORCE_OFF_*), by value
+FORCE_OFF_CAUSES = ("none", "button", "velocity threshold", "watchdog", "software", "USB disconnect",
+                    "dead-man switch")
+DHD_FORCE_OFF_BUTTON = 1
+DHD_FORCE_OFF_VELOCITY = 2
+DHD_FORCE_OFF_WATCHDOG = 3
+
+#: USB operation modes (dhdGetComMode), by value
+COM_MODES = {0: "sync", 1: "async", 3: "virtual", 4: "network"}
+
+
+def force_off_cause(code: int) -> str:
+    """The name of a ``DHD_FORCE_OFF_*`` code."""
+    return FORCE_OFF_CAUSES[code] if 0 <= code < len(FORCE_OFF_CAUSES) else f"cause {code}"
 
 
 class SystemType(NamedTuple):
@@ -138,6 +171,13 @@ PROTOTYPES: dict[str, tuple[Any, tuple[Any, ...]]] = {
     "dhdGetSystemName": (_c.c_char_p, (_ID,)),                                # const char* dhdGetSystemName (char ID)
     "dhdGetSDKVersion": (None, (_P(_c.c_int),) * 4),                          # void dhdGetSDKVersion (int*, int*, int*, int*)
     "dhdGetSerialNumber": (_c.c_int, (_P(_c.c_ushort), _ID)),                 # int dhdGetSerialNumber (ushort *sn, char ID)
+    "dhdGetComMode": (_c.c_int, (_ID,)),                                      # int dhdGetComMode (char ID)
+    "dhdGetVersion": (_c.c_int, (_P(_c.c_double), _ID)),                      # int dhdGetVersion (double *ver, char ID)
+    "dhdGetStatus": (_c.c_int, (_P(_c.c_int), _ID)),                          # int dhdGetStatus (int status[DHD_MAX_STATUS], char ID)
+    "dhdGetEffectorMass": (_c.c_int, (_P(_c.c_double), _ID)),                 # int dhdGetEffectorMass (double *mass, char ID)
+    "dhdGetButton": (_c.c_int, (_c.c_int, _ID)),                              # int dhdGetButton (int index, char ID)
+    "dhdIsLeftHanded": (_c.c_bool, (_ID,)),                                   # bool dhdIsLeftHanded (char ID)
+    "dhdWaitForReset": (_c.c_int, (_c.c_int, _ID)),                           # int dhdWaitForReset (int timeout, char ID)  [ms]
     "dhdEnableForce": (_c.c_int, (_c.c_ubyte, _ID)),                          # int dhdEnableForce (uchar val, char ID)
     "dhdSetGravityCompensation": (_c.c_int, (_c.c_int, _ID)),                 # int dhdSetGravityCompensation (int val, char ID)
     "dhdSetBrakes": (_c.c_int, (_c.c_int, _ID)),                              # int dhdSetBrakes (int val, char ID)
@@ -145,19 +185,25 @@ PROTOTYPES: dict[str, tuple[Any, tuple[Any, ...]]] = {
     "dhdConfigLinearVelocity": (_c.c_int, (_c.c_int, _c.c_int, _ID)),         # int dhdConfigLinearVelocity (int ms, int mode, char ID)
     "dhdGetPosition": (_c.c_int, (_P(_c.c_double),) * 3 + (_ID,)),            # int dhdGetPosition (double*, double*, double*, char ID)
     "dhdGetLinearVelocity": (_c.c_int, (_P(_c.c_double),) * 3 + (_ID,)),      # int dhdGetLinearVelocity (double*, double*, double*, char ID)
+    "dhdGetPositionAndOrientationRad": (_c.c_int, (_P(_c.c_double),) * 6 + (_ID,)),  # int (double *px, *py, *pz, *oa, *ob, *og, char ID)
     "dhdSetForce": (_c.c_int, (_c.c_double,) * 3 + (_ID,)),                   # int dhdSetForce (double, double, double, char ID)
     "dhdGetComFreq": (_c.c_double, (_ID,)),                                   # double dhdGetComFreq (char ID)  [kHz]
     # expert SDK
     "dhdEnableExpertMode": (_c.c_int, ()),                                    # int dhdEnableExpertMode ()
     "dhdDisableExpertMode": (_c.c_int, ()),                                   # int dhdDisableExpertMode ()
     "dhdSetWatchdog": (_c.c_int, (_c.c_ubyte, _ID)),                          # int dhdSetWatchdog (unsigned char val, char ID)
+    "dhdGetWatchdog": (_c.c_int, (_P(_c.c_ubyte), _ID)),                      # int dhdGetWatchdog (unsigned char *val, char ID)
     # OS independent utilities
     "dhdGetTime": (_c.c_double, ()),                                          # double dhdGetTime ()  [s]
 }
 
 #: calls an older SDK may lack (the backend then does without them):
-#: dhdSetWatchdog (added in 3.3.2), dhdGetSystemName (3.2), dhdSetMaxForce (absent from 3.7.1, present in 3.10.0)
-OPTIONAL = frozenset({"dhdSetWatchdog", "dhdGetSystemName", "dhdSetMaxForce"})
+#: dhdSetWatchdog and dhdGetWatchdog (added in 3.3.2), dhdGetSystemName (3.2), dhdSetMaxForce (absent from
+#: 3.7.1, present in 3.10.0); the identification calls and dhdGetPositionAndOrientationRad are optional too
+#: (the backend then reports less, or reads dhdGetPosition)
+OPTIONAL = frozenset({"dhdSetWatchdog", "dhdGetWatchdog", "dhdGetSystemName", "dhdSetMaxForce", "dhdGetComMode",
+                      "dhdGetVersion", "dhdGetEffectorMass", "dhdIsLeftHanded", "dhdGetButton",
+                      "dhdGetPositionAndOrientationRad"})
 
 
 # --------------------------------------------------------------------------- library lookup

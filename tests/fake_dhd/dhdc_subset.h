@@ -5,6 +5,8 @@
  * BezniF/fdo6: include/dhdc.h, and SDK 3.7.1, Chunpeng19/Haptic-Teleoperation:
  * include/dhdc.h).  The C++ default arguments of the header (`char ID = -1`)
  * are not part of the C ABI and are omitted: every call passes the ID.
+ * dhdIsLeftHanded returns C++ `bool`; C99's `bool` (<stdbool.h>) has the same
+ * ABI, and the binding reads it as ctypes.c_bool.
  *
  * The fake library tests/fake_dhd/fake_dhd.c includes this header, so gcc
  * rejects a definition that does not match a prototype; tests/test_omega.py
@@ -13,6 +15,8 @@
 
 #ifndef SOFTNASH_DHDC_SUBSET_H
 #define SOFTNASH_DHDC_SUBSET_H
+
+#include <stdbool.h>
 
 typedef unsigned char  uchar;
 typedef unsigned short ushort;
@@ -58,6 +62,45 @@ enum dhd_errors {
 #define DHD_ON                      1
 #define DHD_OFF                     0
 
+/* useful non-error, positive return values */
+#define DHD_TIMEGUARD               1
+#define DHD_MOTOR_SATURATED         2
+
+/* status count and indices (dhdGetStatus) */
+#define DHD_MAX_STATUS             17
+#define DHD_STATUS_POWER            0
+#define DHD_STATUS_CONNECTED        1
+#define DHD_STATUS_STARTED          2
+#define DHD_STATUS_RESET            3
+#define DHD_STATUS_IDLE             4
+#define DHD_STATUS_FORCE            5
+#define DHD_STATUS_BRAKE            6
+#define DHD_STATUS_TORQUE           7
+#define DHD_STATUS_WRIST_DETECTED   8
+#define DHD_STATUS_ERROR            9
+#define DHD_STATUS_GRAVITY         10
+#define DHD_STATUS_TIMEGUARD       11
+#define DHD_STATUS_WRIST_INIT      12
+#define DHD_STATUS_REDUNDANCY      13
+#define DHD_STATUS_FORCE_OFF_CAUSE 14
+#define DHD_STATUS_LOCKS           15
+#define DHD_STATUS_AXIS_CHECKED    16
+
+/* USB operation modes */
+#define DHD_COM_MODE_SYNC           0
+#define DHD_COM_MODE_ASYNC          1
+#define DHD_COM_MODE_VIRTUAL        3
+#define DHD_COM_MODE_NETWORK        4
+
+/* causes for device FORCE OFF state */
+#define DHD_FORCE_OFF_NONE          0
+#define DHD_FORCE_OFF_BUTTON        1
+#define DHD_FORCE_OFF_VELOCITY      2
+#define DHD_FORCE_OFF_WATCHDOG      3
+#define DHD_FORCE_OFF_SOFTWARE      4
+#define DHD_FORCE_OFF_USBDISCN      5
+#define DHD_FORCE_OFF_DEADMAN       6
+
 /* velocity estimator */
 #define DHD_VELOCITY_WINDOWING      0
 #define DHD_VELOCITY_WINDOW        20
@@ -75,6 +118,13 @@ int         dhdGetSystemType          (char ID);
 const char* dhdGetSystemName          (char ID);
 void        dhdGetSDKVersion          (int *major, int *minor, int *release, int *revision);
 int         dhdGetSerialNumber        (ushort *sn, char ID);
+int         dhdGetComMode             (char ID);
+int         dhdGetVersion             (double *ver, char ID);
+int         dhdGetStatus              (int status[DHD_MAX_STATUS], char ID);
+int         dhdGetEffectorMass        (double *mass, char ID);
+int         dhdGetButton              (int index, char ID);
+bool        dhdIsLeftHanded           (char ID);
+int         dhdWaitForReset           (int timeout, char ID);
 int         dhdEnableForce            (uchar val, char ID);
 int         dhdSetGravityCompensation (int val, char ID);
 int         dhdSetBrakes              (int val, char ID);
@@ -82,6 +132,7 @@ int         dhdSetMaxForce            (double f, char ID);
 int         dhdConfigLinearVelocity   (int ms, int mode, char ID);
 int         dhdGetPosition            (double *px, double *py, double *pz, char ID);
 int         dhdGetLinearVelocity      (double *vx, double *vy, double *vz, char ID);
+int         dhdGetPositionAndOrientationRad (double *px, double *py, double *pz, double *oa, double *ob, double *og, char ID);
 int         dhdSetForce               (double fx, double fy, double fz, char ID);
 double      dhdGetComFreq             (char ID);
 
@@ -89,6 +140,7 @@ double      dhdGetComFreq             (char ID);
 int         dhdEnableExpertMode       (void);
 int         dhdDisableExpertMode      (void);
 int         dhdSetWatchdog            (unsigned char val, char ID);
+int         dhdGetWatchdog            (unsigned char *val, char ID);
 
 /* OS independent utilities */
 double      dhdGetTime                (void);
