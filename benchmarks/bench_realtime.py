@@ -8,17 +8,26 @@ of ms, so the two are measured back to back (alternating) and printed side by si
 The servo trial runs once per ``--passivity`` setting in every round (default: off, observe
 and control), so the passivity observer's cost is measured against the same bare loop.
 
-    python benchmarks/bench_realtime.py [--seconds 5] [--rounds 2] [--passivity off,observe,control] [--display] [--lsl]
+    python benchmarks/bench_realtime.py [--seconds 5] [--rounds 2] [--passivity off,observe,control] [--display] [--lsl] [--omega]
 
 ``--lsl`` adds a servo trial with Lab Streaming Layer streaming on (the session's
 ``softnash-samples`` outlet fed through the shared-memory ring, with a consumer in
 another process, as LabRecorder would be), so LSL on and off compare in the same run. (LSL: benchmark with LSL on and off in one run (bench_realtime --lsl), README figures, data-format and README docs, protocol-block tests; a recorded stream's in-flight samples are waited for at trial end)
+
+``--omega`` adds a trial on the Omega.6 backend against the fake SDK (tests/fake_dhd,
+compiled with gcc; its watchdog and velocity estimator on the wall clock) with the
+device's idle service running before and after the trial, as in a session (issue 11's
+target: the same figures with the service running).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -100,6 +109,31 @@ def lsl_trial(p, n: int, seed: int):
     return rec, stats
 
 
+def fake_sdk() -> str:
+    """Compile the fake libdhd (tests/fake_dhd) into a temporary folder; returns its path."""
+    src = ROOT / "tests" / "fake_dhd"
+    out = Path(tempfile.mkdtemp(prefix="bench-fakedhd-")) / "libdhd.so"
+    subprocess.run([shutil.which("gcc") or "gcc", "-shared", "-fPIC", "-O1", "-std=c11", f"-I{src}", "-o", str(out),
+                    str(src / "fake_dhd.c"), "-lm", "-lpthread"], check=True)
+    return str(out)
+
+
+def omega_trial(p, mode, n: int, seed: int):
+    """One trial on Omega6Device (fake SDK), the idle service running 1 s before and 0.5 s after it."""
+    from softnash_study.devices.omega import Omega6Device
+
+    g = compute_gains(p).mode(mode)
+    target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt, seed=seed)
+    with Omega6Device(max_force_N=p.safety.max_force_N, watchdog_ms=20, watchdog_required=True) as dev:
+        time.sleep(1.0)  # idle: the service commands zero force every ms
+        dev.prepare_trial(None)
+        out = run_trial(device=dev, protocol=p, mode=g, target=target, trial_index=1, seed=seed, realtime=True,
+                        stop=StopFlag())
+        time.sleep(0.5)
+        stats = dev.service_stats()
+    return out, stats
+
+
 POOLED: dict[str, list[np.ndarray]] = {}
 
 
@@ -119,7 +153,13 @@ def main() -> None:
     ap.add_argument("--display", action="store_true", help="also run the servo trial with the participant display on")
     ap.add_argument("--passivity", default="off,observe,control", help="comma-separated safety.passivity settings")
     ap.add_argument("--lsl", action="store_true", help="also run the servo trial with LSL streaming on")
+    ap.add_argument("--omega", action="store_true", help="also run a trial on the Omega.6 backend (fake SDK) with its "
+                                                         "idle service running")
     args = ap.parse_args()
+    if args.omega:
+        os.environ["SOFTNASH_DHD_LIB"] = fake_sdk()
+        # the fake's clock is the wall clock; a trajectory inside the start radius; the watchdog reported, not relaxed
+        os.environ.update(FAKE_DHD_CLOCK="monotonic", FAKE_DHD_AMPLITUDE="0.005")
     p = load_protocol(args.protocol).protocol
     p = p.model_copy(update={"trial": p.trial.model_copy(update={"duration_s": args.seconds})})
     settings = args.passivity.split(",")
@@ -147,6 +187,13 @@ def main() -> None:
             print(row(f"round {r + 1}: servo trial + LSL", rec.samples["timestamps"],
                       int(rec.attrs["timing_late_count"]), "servo trial + LSL")
                   + f"  (consumer got {stats['received']}/{n}, lost {stats['rows_lost']})")
+        if args.omega:
+            out, stats = omega_trial(p, "NASH_2", n, seed=r + 1)
+            rec = out.record
+            print(row(f"round {r + 1}: omega6 + idle service", rec.samples["timestamps"],
+                      int(rec.attrs["timing_late_count"]), "omega6 + idle service")
+                  + f"  complete {rec.complete} {rec.attrs['abort_reason']}".rstrip()
+                  + f"  idle max gap {1e3 * stats['idle_max_gap_s']:.1f} ms")
     print("pooled over the rounds:")
     for kind, parts in POOLED.items():
         d = np.concatenate(parts) * 1e6

@@ -50,6 +50,18 @@ class DeviceError(SoftNashError, OSError):
     exit_code = 4
 
 
+class ForcesOff(DeviceError):
+    """The device turned its forces off by itself (its watchdog, force button, velocity threshold, a USB
+    drop); ``cause`` names why.  The trial that sees it ends as incomplete; the device stays open, and
+    ``needs_confirmation`` says the experimenter must confirm before forces come back (button, velocity)."""
+
+    def __init__(self, message: str, *, cause: str, needs_confirmation: bool, detected_at: float = float("nan")):
+        super().__init__(message)
+        self.cause = cause
+        self.needs_confirmation = needs_confirmation
+        self.detected_at = detected_at  # monotonic clock (s) when the host saw it
+
+
 class TrialAborted(SoftNashError):
     """A trial stopped before its end (fault, device error, interrupt); the samples so far are kept."""
 

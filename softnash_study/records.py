@@ -20,10 +20,11 @@ FLAG_LATE = 2  # the step was late beyond safety.watchdog_late_s: zero force sen
 FLAG_FAULT = 4  # non-finite value, velocity limit, or device error: zero force, trial aborted
 FLAG_FADING = 8  # inside the fade-in or fade-out window
 FLAG_DEVIATING = 16  # simulator ground truth: the simulated participant aims off the target on purpose
+FLAG_SATURATED = 32  # the device answered DHD_MOTOR_SATURATED: it applied less force than `force` records
 FLAG_PASSIVITY_NEGATIVE = 64  # passivity observer: the fixture has given out more energy than it took in
 FLAG_PASSIVITY_ACTIVE = 128  # passivity controller: damping added to this step's force
 FLAG_NAMES = {FLAG_CLIPPED: "clipped", FLAG_LATE: "late", FLAG_FAULT: "fault", FLAG_FADING: "fading",
-              FLAG_DEVIATING: "deviating", FLAG_PASSIVITY_NEGATIVE: "passivity_negative",
+              FLAG_DEVIATING: "deviating", FLAG_SATURATED: "saturated", FLAG_PASSIVITY_NEGATIVE: "passivity_negative",
               FLAG_PASSIVITY_ACTIVE: "passivity_control"}
 
 #: name -> (trailing shape, unit, description); time on axis 0
@@ -38,7 +39,12 @@ SAMPLE_FIELDS: dict[str, tuple[tuple[int, ...], str, str]] = {
     "force_command": ((3,), "N", "controller output F = G [p-q; p'-q'; p'] before the safety layer"),
     "human_command": ((3,), "N", "human command u_h = human_command_gain * stylus velocity"),
     "flags": ((), "1", "status bits: 1 clipped, 2 late, 4 fault, 8 fading, 16 deviating (simulator), "
-                            "64 passivity observer negative, 128 passivity controller active"),
+                            "32 saturated (device), 64 passivity observer negative, 128 passivity controller active"),
+}
+#: optional fields of devices that report them (the Omega.6)
+DEVICE_FIELDS: dict[str, tuple[tuple[int, ...], str, str]] = {
+    "orientation": ((3,), "rad", "handle (wrist) orientation, read with the position (dhdGetPositionAndOrientationRad)"),
+    "button": ((), "1", "handle button state at the read (dhdGetButton(0)): 1 pressed"),
 }
 #: optional simulator-only fields
 SIM_FIELDS: dict[str, tuple[tuple[int, ...], str, str]] = {

@@ -34,6 +34,11 @@ def run(
     lsl_wait: Annotated[bool, typer.Option("--lsl-wait/--no-lsl-wait",
                                            help="Wait for the protocol's lsl.record streams before the first trial "
                                                 "and refuse without them.")] = True,
+    no_watchdog: Annotated[bool, typer.Option("--no-watchdog", help="Run the Omega.6 without its firmware watchdog "
+                                                                    "(a warning; a host stall would leave the last "
+                                                                    "force on).")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Resume on another device unit (another serial number) "
+                                                        "than the session started on.")] = False,
 ) -> None:
     """Run a participant's scheduled trials with questionnaires after each; resumes an interrupted session."""
     import math
@@ -45,7 +50,7 @@ def run(
     res = run_session(SessionOptions(protocol=protocol, participant=participant, schedule=schedule, device=device,
                                      data_dir=data, answers=answers, realtime=realtime, display=display,
                                      fullscreen=fullscreen, screen=screen, blind=blind, lsl=lsl,
-                                     lsl_wait=lsl_wait), ui)
+                                     lsl_wait=lsl_wait, no_watchdog=no_watchdog, force=force), ui)
     if res.trials:
         from rich.console import Console
         from rich.table import Table

@@ -30,6 +30,8 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 from softnash_study.config.lsl import Lsl
 from softnash_study.config.protocol_base import Range, _Model, _ordered_range
 from softnash_study.config.tuning import Tuning
+from softnash_study.config.device import Device, Omega6Device, SimDevice  # noqa: F401  (re-exported)
+from softnash_study.config.start import GoToStart
 from softnash_study.config.yamlio import format_validation_error, parse_yaml, read_text_file
 from softnash_study.errors import ProtocolError
 
@@ -129,31 +131,6 @@ class Trial(_Model):
     @property
     def n_samples(self) -> int:
         return int(round(self.duration_s * self.sample_rate_hz))
-
-
-class SimDevice(_Model):
-    """The simulated stylus: the stylus model's physics plus optional mismatch and sensor effects."""
-
-    mass_scale: float = Field(1.0, gt=0, description="True mass / modelled mass (model mismatch).")
-    damping_scale: float = Field(1.0, gt=0, description="True damping / modelled damping (model mismatch).")
-    position_noise_m: float = Field(0.0, ge=0, description="Std of white noise on the position reading, m.")
-    velocity_noise_m_s: float = Field(0.0, ge=0, description="Std of white noise on the velocity reading, m/s.")
-    quantization_m: float = Field(0.0, ge=0, description="Encoder quantisation step of the position reading, m (0: none).")
-
-
-class Omega6Device(_Model):
-    index: Optional[int] = Field(None, ge=0, description="Device index (dhdOpenID); null opens the first device.")
-    gravity_compensation: bool = True
-    watchdog_ms: Optional[int] = Field(
-        20, ge=1, le=31, description="SDK watchdog: the device drops forces if not updated for this long, ms (1..31: dhdSetWatchdog takes 125 us ticks in a byte; null: off)."
-    )
-    brakes_on_close: bool = Field(True, description="Engage the electromagnetic brakes when the device is closed.")
-
-
-class Device(_Model):
-    backend: Literal["sim", "omega6", "mouse"] = "sim"
-    sim: SimDevice = SimDevice()
-    omega6: Omega6Device = Omega6Device()
 
 
 class Stylus(_Model):
@@ -404,6 +381,7 @@ class Protocol(_Model):
     population: Population = Population()
     lsl: Optional[Lsl] = Field(None, description="Lab Streaming Layer outlets and recorded streams (docs/lsl.md).")
     tuning: Optional[Tuning] = Field(None, description="Online tuning of tau per participant (docs/tuning.md); absent: fixed modes only.")
+    start: Optional[GoToStart] = None  # null: GoToStart() (radius 10 mm, a 1 N guiding spring)
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "Protocol":

@@ -16,6 +16,7 @@ imported lazily (:func:`open_device`), so no vendor SDK is loaded unless chosen.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import math
 import time
@@ -74,6 +75,13 @@ class Device(ABC):
         self._open_flag = False
         self._info: Optional[DeviceInfo] = None
         self._fbuf = np.zeros(3)
+        #: flag bits (records.FLAG_*) the last read and write raised for the sample (a late velocity
+        #: estimate, a saturated command); devices that report none leave it 0
+        self.sample_flags = 0
+        #: True when read() also fills ``orientation`` (rad, (3,)) and ``button`` (0/1)
+        self.has_orientation = False
+        self.orientation = np.zeros(3)
+        self.button = 0
 
     # ----------------------------------------------------------------- lifecycle
     def open(self) -> "Device":
@@ -154,8 +162,29 @@ class Device(ABC):
     def prepare_trial(self, context: Any) -> None:
         """Hook called before each trial with the trial's context (target path, mode gains).
 
-        Physical devices ignore it; the simulator uses it to brief its simulated participant.
+        The simulator uses it to brief its simulated participant; the Omega.6 checks its status
+        and turns forces back on after a watchdog force-off.
         """
+
+    def servo(self) -> "contextlib.AbstractContextManager[None]":
+        """The caller's servo loop owns the device inside (the Omega.6 hands over from its idle
+        service, see devices/idle_service.py); a no-op for devices without one."""
+        return contextlib.nullcontext()
+
+    def idle_position(self) -> Optional[np.ndarray]:
+        """The handle position outside trials (m), where the device tracks it (the Omega.6's idle
+        service); None elsewhere."""
+        return None
+
+    def set_hold(self, target: Optional[np.ndarray], **kw: Any) -> None:
+        """A guiding spring towards ``target`` outside trials, where the device has one; else nothing."""
+
+    def forces_state(self) -> tuple[bool, str]:
+        """``(forces on, cause)``; devices without a force-off state are always on."""
+        return True, ""
+
+    def enable_forces(self, *, confirmed: bool = False) -> None:
+        """Turn forces back on after the device turned them off (the Omega.6); else nothing."""
 
     # ----------------------------------------------------------------- backends
     @abstractmethod

@@ -18,7 +18,7 @@ Lifecycle (docs/omega6.md explains it; every negative SDK return raises
                only through enable_forces() (confirmed by the experimenter after a button or velocity cause)
     close      the idle service stops; dhdSetForce(0, 0, 0); [dhdSetBrakes(ON)]  dhdStop  dhdClose
 
-Per-sample flags (``sample_flags``, set by each read and write): ``FLAG_LATE`` when the
+Per-sample flags (``sample_flags``, set by each read and write; records.py): ``FLAG_LATE`` when the
 velocity estimator answered DHD_ERROR_TIMEOUT (fewer than two position updates in its
 window: the step sends zero force), ``FLAG_SATURATED`` when dhdSetForce returned
 DHD_MOTOR_SATURATED (the force applied was less than the force recorded).
@@ -36,8 +36,7 @@ from typing import Any, Callable, Optional
 
 from softnash_study.devices import dhd as _dhd
 from softnash_study.devices.base import Device, DeviceInfo
-from softnash_study.devices.omega_runtime import (HOLD_MAX_N, SAMPLE_LATE, SAMPLE_SATURATED, ForcesOff,  # noqa: F401
-                                                  OmegaRuntime)
+from softnash_study.devices.omega_runtime import OmegaRuntime
 from softnash_study.errors import DeviceError, InputError
 
 #: the SDK's default velocity estimator window, ms (dhdc.h DHD_VELOCITY_WINDOW)

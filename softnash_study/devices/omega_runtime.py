@@ -34,26 +34,16 @@ import numpy as np
 
 from softnash_study.devices import dhd as _dhd
 from softnash_study.devices.idle_service import DIRECT, IDLE, SERVO, IdleService
-from softnash_study.errors import DeviceError
+from softnash_study.errors import DeviceError, ForcesOff
+from softnash_study.records import FLAG_LATE, FLAG_SATURATED
 
 #: the guiding spring never pushes harder than this (N)
 HOLD_MAX_N = 2.0
-#: per-sample flag bits (records.py FLAG_LATE, FLAG_SATURATED)
-SAMPLE_LATE = 2
-SAMPLE_SATURATED = 32
+#: per-sample flag bits
+SAMPLE_LATE = FLAG_LATE
+SAMPLE_SATURATED = FLAG_SATURATED
 #: force-off causes after which forces come back only when the experimenter confirms
 CONFIRM_CAUSES = frozenset({_dhd.DHD_FORCE_OFF_BUTTON, _dhd.DHD_FORCE_OFF_VELOCITY})
-
-
-class ForcesOff(DeviceError):
-    """The device turned its forces off (``DHD_STATUS_FORCE`` = 0); ``cause`` is the DHD_FORCE_OFF_* code.
-
-    The trial that sees it ends as incomplete; the device stays open."""
-
-    def __init__(self, message: str, *, cause: int, needs_confirmation: bool):
-        super().__init__(message)
-        self.cause = cause
-        self.needs_confirmation = needs_confirmation
 
 
 class OmegaRuntime:
@@ -76,6 +66,7 @@ class OmegaRuntime:
         self.has_orientation = False
         self._next_status = 0.0
         self._last_cmd = 0.0
+        self._max_cmd_gap = 0.0  # the longest time between two force commands since the last status poll
         self._off: Optional[ForcesOff] = None
         self._service_error: Optional[str] = None
         self._hold: Optional[np.ndarray] = None
@@ -133,10 +124,12 @@ class OmegaRuntime:
         if hold is not None and not (self.sample_flags & SAMPLE_LATE):
             fx, fy, fz = _spring(p, hold, (self._vx.value, self._vy.value, self._vz.value), self._hold_k,
                                  self._hold_b, self._hold_max)
+        if now - self._last_cmd > self._max_cmd_gap:
+            self._max_cmd_gap = now - self._last_cmd
+        self._last_cmd = now
         if self._set_force(fx, fy, fz, dev_id) < 0:
             self._service_error = str(self._lib.error("dhdSetForce"))
             return False
-        self._last_cmd = now
         return True
 
     def _poll_quietly(self, now: float) -> bool:
@@ -196,17 +189,19 @@ class OmegaRuntime:
         st = self._status_buf
         if self._get_status(st, self._id) < 0:
             raise self._failed("dhdGetStatus")
+        gap = max(self._max_cmd_gap, now - self._last_cmd) if stall_s is None else stall_s
+        self._max_cmd_gap = 0.0
         if st[_dhd.DHD_STATUS_FORCE]:
             return
         cause = int(st[_dhd.DHD_STATUS_FORCE_OFF_CAUSE])
         text = f"forces turned off by the device: {_dhd.force_off_cause(cause)}"
-        gap = now - self._last_cmd if stall_s is None else stall_s
         if cause == _dhd.DHD_FORCE_OFF_WATCHDOG and gap > 0:
             text += f" (host stall of {gap * 1e3:.0f} ms)"
         if cause in CONFIRM_CAUSES:
             text += "; forces come back only when the experimenter confirms"
         self._forces_on = False
-        self._off = ForcesOff(f"omega6: {text}", cause=cause, needs_confirmation=cause in CONFIRM_CAUSES)
+        self._off = ForcesOff(f"omega6: {text}", cause=_dhd.force_off_cause(cause),
+                              needs_confirmation=cause in CONFIRM_CAUSES, detected_at=now)
         raise self._off
 
     def forces_state(self) -> tuple[bool, str]:
@@ -215,8 +210,16 @@ class OmegaRuntime:
             try:
                 self._poll_status(time.perf_counter(), stall_s=0.0)
             except ForcesOff as exc:
-                return False, _dhd.force_off_cause(exc.cause)
+                return False, exc.cause
         return True, ""
+
+    def status(self) -> dict[str, int]:
+        """``dhdGetStatus`` now, by name (dhdc.h ``DHD_STATUS_*``)."""
+        with self._lock:
+            st = self._status_buf
+            if self._get_status(st, self._id) < 0:
+                raise self._failed("dhdGetStatus")
+            return {name: int(st[i]) for i, name in enumerate(_dhd.DHD_STATUS_NAMES)}
 
     def enable_forces(self, *, confirmed: bool = False) -> None:
         """Turn forces back on after a force-off (dhdEnableForce(ON), then zero force at once).
@@ -242,10 +245,13 @@ class OmegaRuntime:
         if not on:
             self.enable_forces(confirmed=False)
 
-    def service_stats(self) -> dict[str, Any]:
-        """The idle service's step count and longest gap between steps (s)."""
-        s = self._service
-        return {"idle_steps": 0 if s is None else s.steps, "idle_max_gap_s": 0.0 if s is None else s.max_gap_s}
+    def service_stats(self, *, reset: bool = False) -> dict[str, Any]:
+        """The idle service's steps and its longest gap between two steps (s) since the last reset."""
+        svc = self._service
+        out = {"idle_steps": 0 if svc is None else svc.steps, "idle_max_gap_s": 0.0 if svc is None else svc.max_gap_s}
+        if reset and svc is not None:
+            svc.max_gap_s = 0.0
+        return out
 
     def com_rate_hz(self) -> float:
         """The SDK's measured communication rate, Hz (``1000 * dhdGetComFreq()``): the force commands
@@ -291,7 +297,10 @@ class OmegaRuntime:
         o = self.orientation
         o[0], o[1], o[2] = self._oa.value, self._ob.value, self._og.value
         if self._get_button is not None:
-            self.button = self._get_button(0, dev_id)
+            b = self._get_button(0, dev_id)
+            if b < 0:
+                raise self._failed("dhdGetButton")
+            self.button = b
         return self._get_time()
 
     def _write(self, force: np.ndarray) -> None:
@@ -300,7 +309,10 @@ class OmegaRuntime:
         fx, fy, fz = force.item(0), force.item(1), force.item(2)
         if self._off is not None and (fx != 0.0 or fy != 0.0 or fz != 0.0):
             raise self._off  # forces are off: no force command goes out (zero, on close, still does)
-        self._last_cmd = time.perf_counter()  # before the call: a stall inside it counts as a gap
+        now = time.perf_counter()  # before the call: a stall inside it counts as a gap
+        if now - self._last_cmd > self._max_cmd_gap:
+            self._max_cmd_gap = now - self._last_cmd
+        self._last_cmd = now
         rc = self._set_force(fx, fy, fz, self._id)
         if rc < 0:
             raise self._failed("dhdSetForce")

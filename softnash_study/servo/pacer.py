@@ -9,7 +9,7 @@ the missed deadlines to catch up; the late steps are reported so the safety laye
 zeroes their force and flags them.
 
 :func:`realtime_section` freezes and disables the garbage collector for the
-duration of a trial and, where the OS allows, raises the thread to SCHED_FIFO and
+duration of a trial (a heap frozen before, as a session's is, stays frozen) and, where the OS allows, raises the thread to SCHED_FIFO and
 pins it to one CPU (silently skipped when not permitted).
 """
 
@@ -90,6 +90,28 @@ def timing_summary(timestamps: np.ndarray, late_mask: np.ndarray) -> TimingSumma
                          over_2ms_share=float(np.mean(d > 2000.0)), n_periods=int(d.shape[0]))
 
 
+_heap_frozen = False
+
+
+def freeze_heap() -> None:
+    """Collect once, then move every object into the permanent generation (``gc.freeze``), so that later
+    collections (automatic ones, and the one before each trial) walk only objects made since: a session
+    does it at start-up, before the device's idle service runs, because a full collection of its heap
+    holds the GIL for ~0.5 s.  (``gc.get_freeze_count()`` walks that generation: never in the loop.)"""
+    global _heap_frozen
+    gc.collect()
+    gc.freeze()
+    _heap_frozen = True
+
+
+def servo_cpu() -> int | None:
+    """The CPU :func:`realtime_section` pins the servo thread to: the highest one allowed."""
+    try:
+        return max(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return None
+
+
 def _try_sched_fifo() -> bool:
     try:
         prio = max(1, os.sched_get_priority_max(os.SCHED_FIFO) - 10)
@@ -108,6 +130,8 @@ def realtime_section(*, enabled: bool = True, cpu: int | None = None) -> Iterato
         return
     old_aff = None
     old_sched = None
+    was_frozen = _heap_frozen  # a session freezes its start-up heap once (freeze_heap)
+    was_frozen = _heap_frozen  # a session freezes its start-up heap once (freeze_heap)
     try:
         gc.collect()
         gc.freeze()
@@ -115,7 +139,7 @@ def realtime_section(*, enabled: bool = True, cpu: int | None = None) -> Iterato
         applied["gc_frozen"] = True
         try:
             old_aff = os.sched_getaffinity(0)
-            target = cpu if cpu is not None else max(old_aff)
+            target = cpu if cpu is not None else servo_cpu()
             os.sched_setaffinity(0, {target})
             applied["cpu_affinity"] = target
         except (AttributeError, OSError):
@@ -139,4 +163,5 @@ def realtime_section(*, enabled: bool = True, cpu: int | None = None) -> Iterato
                 pass
         if applied["gc_frozen"]:
             gc.enable()
-            gc.unfreeze()
+            if not was_frozen:  # unfreezing a session's heap would make the next full collection long again
+                gc.unfreeze()

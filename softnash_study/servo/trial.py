@@ -4,10 +4,19 @@ Per step ``k``: wait for the deadline (real time) -> read the device -> servo st
 (controller + clip + fade + watchdog + fault check) -> send the force -> record.
 Everything the loop touches is preallocated; a stop request (Ctrl-C handler),
 a fault or a device error ends the trial with zero force and the samples so far.
+
+The loop owns the device inside ``device.servo()`` (the Omega.6 hands over from its idle
+service there and takes it back at the end).  A device that turned its forces off
+(:class:`~softnash_study.errors.ForcesOff`: its watchdog after a host stall, its force button,
+its velocity threshold) ends the trial as incomplete with ``forces_off_cause``; the device
+stays open.  A sample the device marks late (``device.sample_flags``: the SDK's velocity
+estimate timed out) gets zero force like a late step; a saturated command is flagged
+``FLAG_SATURATED`` and counted in ``saturated_count``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -20,8 +29,8 @@ from softnash_study.clock import now_iso
 from softnash_study.config.protocol import Protocol
 from softnash_study.config.targets import TargetPath
 from softnash_study.control.modes import ModeGains
-from softnash_study.errors import DeviceError
-from softnash_study.records import FLAG_FAULT, FLAG_LATE, TrialRecord
+from softnash_study.errors import DeviceError, ForcesOff
+from softnash_study.records import FLAG_FAULT, FLAG_LATE, FLAG_SATURATED, TrialRecord
 from softnash_study.servo.pacer import Pacer, realtime_section, timing_summary
 from softnash_study.servo.step import ServoStep
 
@@ -50,6 +59,7 @@ class TrialOutcome:
     record: TrialRecord
     error: Optional[str]  # a device error message when the trial ended on one
     realtime: dict
+    forces_off: Optional[ForcesOff] = None  # the device turned its forces off during the trial
 
 
 def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath, trial_index: int, seed: int,
@@ -77,29 +87,35 @@ def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath
     late_margin = safety.watchdog_late_s
     pacer = Pacer(dt, clock=clock) if realtime else None
     pos, vel, frc, fcm, hcm = rec["position"], rec["velocity"], rec["force"], rec["force_command"], rec["human_command"]
+    ori = np.zeros((n, 3)) if device.has_orientation else None
+    btn = np.zeros(n, dtype=np.uint8) if device.has_orientation else None
     error: Optional[str] = None
+    forces_off: Optional[ForcesOff] = None
     abort = ""
     m = n
     pushed = 0  # rows handed to the stream so far
     every = stream.every if stream is not None else n + 1
     started = now_iso()
-    with realtime_section(enabled=realtime) as applied:
+    com_rate = getattr(device, "com_rate_hz", None)
+    with realtime_section(enabled=realtime) as applied, _owned(device) as owned:
+        if owned is not None:  # the device had turned its forces off before step 0
+            forces_off, abort, m = owned, _off_reason(owned), 0
+        elif com_rate is not None:
+            com_rate()  # the SDK's rate counter restarts here (it counts force commands between calls)
         if pacer is not None:
             pacer.start()
-        for k in range(n):
+        for k in range(n if owned is None else 0):
             late = False
             if pacer is not None:
                 late = pacer.wait() > late_margin
             try:
                 timestamps[k] = device.read(p0, v0)
-            except DeviceError as exc:
-                error = str(exc)
-                abort = f"device error: {exc}"
-                m = k
-                break
-            F = servo.step(k, s, late)
-            try:
+                late = late or (device.sample_flags & FLAG_LATE) != 0  # no velocity estimate: zero force
+                F = servo.step(k, s, late)
                 device.send_force(F[0])
+            except ForcesOff as exc:
+                forces_off, abort, m = exc, _off_reason(exc), k
+                break
             except DeviceError as exc:
                 error = str(exc)
                 abort = f"device error: {exc}"
@@ -110,7 +126,10 @@ def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath
             frc[k] = F[0]
             fcm[k] = servo.force_command[0]
             hcm[k] = servo.human_command[0]
-            flags[k] = servo.base_flags[k] | servo.flags[0]
+            flags[k] = servo.base_flags[k] | servo.flags[0] | (device.sample_flags & FLAG_SATURATED)
+            if ori is not None:
+                ori[k] = device.orientation
+                btn[k] = device.button
             if stream is not None:
                 if k == 0:
                     stream.first_sample(timestamps[0])
@@ -130,12 +149,13 @@ def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath
             if on_progress is not None and k % progress_every == 0:
                 err = math.sqrt(float(((p0 - q[k]) ** 2).sum()))
                 on_progress(k, err, math.sqrt(float((F[0] ** 2).sum())))
-    # zero force at once when the trial ended early (the session closes the device on errors)
-    if m < n and error is None:
-        try:
-            device.send_force(np.zeros(3))
-        except DeviceError as exc:
-            error = str(exc)
+        # zero force at once when the trial ended early, still as the owner of the device (the session
+        # closes the device on errors)
+        if m < n and error is None:
+            try:
+                device.send_force(np.zeros(3))
+            except DeviceError as exc:
+                error = str(exc)
     if stream is not None and pushed < m:
         stream.push_block(pushed, m, timestamps, pos, vel, q, frc, hcm, flags)
     ended = now_iso()
@@ -144,14 +164,43 @@ def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath
     samples = {"time": time_axis, "timestamps": ts.copy(), "position": pos[:m].copy(), "velocity": vel[:m].copy(),
                "target": q[:m].copy(), "target_velocity": qd[:m].copy(), "force": frc[:m].copy(),
                "force_command": fcm[:m].copy(), "human_command": hcm[:m].copy(), "flags": flags[:m].copy()}
+    if ori is not None:
+        samples["orientation"], samples["button"] = ori[:m].copy(), btn[:m].copy()
     if abort and m > 0:
-        samples["flags"][m - 1] |= FLAG_FAULT if abort.startswith(("fault", "device")) else 0
+        samples["flags"][m - 1] |= FLAG_FAULT if abort.startswith(("fault", "device", "forces")) else 0
     summary = timing_summary(samples["timestamps"], (samples["flags"] & FLAG_LATE) != 0)
     attrs = {"abort_reason": abort, "n_samples_planned": n, "realtime": bool(realtime),
              "reanchors": 0 if pacer is None else pacer.reanchors, **summary.as_attrs(),
              **{f"rt_{k}": ("" if v is None else v) for k, v in applied.items()},
-             **servo.passivity_attrs(0, samples["flags"])}
+             **servo.passivity_attrs(0, samples["flags"]),
+             "saturated_count": int(np.count_nonzero(samples["flags"] & FLAG_SATURATED)),
+             "forces_off_cause": "" if forces_off is None else forces_off.cause}
+    if forces_off is not None:
+        attrs["forces_off_detected_s"] = float(forces_off.detected_at)  # clock of `timestamps` (monotonic)
+    if com_rate is not None and error is None:
+        attrs["device_com_rate_hz"] = float(com_rate())
     record = TrialRecord(trial_index=trial_index, mode=mode.name, kind=mode.kind,
                          tau=math.nan if mode.tau is None else mode.tau, seed=seed, complete=(m == n and not abort),
                          started=started, ended=ended, sample_rate_hz=tr.sample_rate_hz, samples=samples, attrs=attrs)
-    return TrialOutcome(record=record, error=error, realtime=applied)
+    return TrialOutcome(record=record, error=error, realtime=applied, forces_off=forces_off)
+
+
+def _off_reason(exc: ForcesOff) -> str:
+    """``forces turned off by the device: <cause> ...`` (the backend's prefix dropped)."""
+    text = str(exc)
+    return text.split(": ", 1)[1] if text.startswith("omega6: ") else text
+
+
+@contextlib.contextmanager
+def _owned(device):
+    """``device.servo()`` for the loop; yields the ForcesOff that refused the hand-over, or None."""
+    try:
+        ctx = device.servo()
+        ctx.__enter__()
+    except ForcesOff as exc:
+        yield exc
+        return
+    try:
+        yield None
+    finally:
+        ctx.__exit__(None, None, None)

@@ -29,13 +29,14 @@ from pathlib import Path
 from typing import Optional
 
 from softnash_study.clock import now_iso
-from softnash_study.config.protocol import LoadedProtocol, load_protocol
+from softnash_study.config.protocol import load_protocol
 from softnash_study.control.modes import compute_gains
 from softnash_study.errors import DeviceError, InputError, SessionInterrupted, TrialAborted
 from softnash_study.records import QuestionnaireResult, TrialRecord
+from softnash_study.session import hardware
 from softnash_study.session.menu import between_trials
 from softnash_study.session.resume import check_resume, participant_path, resolve_schedule
-from softnash_study.session.ui import SessionUI, countdown, keyboard_interrupt, sigint_to_flag
+from softnash_study.session.ui import SessionUI, keyboard_interrupt, sigint_to_flag
 
 
 @dataclass
@@ -55,6 +56,8 @@ class SessionOptions:
     blind: bool = False  # hide mode names from the console (double-blind); the file records them
     lsl: Optional[bool] = None  # None: the protocol's lsl block decides (docs/lsl.md)
     lsl_wait: bool = True  # wait for (and require) the protocol's lsl.record streams
+    no_watchdog: bool = False  # run the Omega.6 without its firmware watchdog (a warning)
+    force: bool = False  # resume on another device unit (another serial number)
 
 
 @dataclass
@@ -75,24 +78,6 @@ class SessionResult:
     participant: str
     trials: list[TrialSummary] = field(default_factory=list)
     finished: bool = False
-
-
-def _open_device(name: str, loaded: LoadedProtocol, pid: str, display=None):
-    from softnash_study.devices.base import device_class
-    from softnash_study.simulator.batch import participant_seed
-
-    p = loaded.protocol
-    cls = device_class(name)
-    if name == "sim":
-        return cls(max_force_N=p.safety.max_force_N, protocol=p, participant_seed=participant_seed(p.study.seed, pid))
-    if name == "omega6":
-        o = p.device.omega6
-        return cls(max_force_N=p.safety.max_force_N, index=o.index, gravity_compensation=o.gravity_compensation,
-                   watchdog_ms=o.watchdog_ms, brakes_on_close=o.brakes_on_close)
-    if name == "mouse":  # the pointer in the participant window drives the cursor
-        ws = p.safety.workspace
-        return cls(max_force_N=p.safety.max_force_N, display=display, workspace_min=ws.min_m, workspace_max=ws.max_m)
-    return cls(max_force_N=p.safety.max_force_N)
 
 
 def _metrics_line(record: TrialRecord) -> tuple[float, float]:
@@ -119,7 +104,8 @@ def run_session(opts: SessionOptions, ui: SessionUI) -> SessionResult:
 
 def _check_stop(stop, where: str) -> None:
     if stop.is_set():
-        raise SessionInterrupted(f"interrupted {where} (Ctrl-C); committed trials are safe, run the same command "
+        why = "Ctrl-C" if not stop.reason or "Ctrl-C" in stop.reason else stop.reason
+        raise SessionInterrupted(f"interrupted {where} ({why}); committed trials are safe, run the same command "
                                  "again to resume")
 
 
@@ -147,8 +133,8 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
     ui.blind = ui.blind or opts.blind
     interactive = opts.interactive if opts.interactive is not None else (answers is None and ui.inp.isatty())
     ui.interactive = interactive
-    hardware = backend == "omega6"
-    realtime = opts.realtime if opts.realtime is not None else hardware
+    on_hardware = backend == "omega6"
+    realtime = opts.realtime if opts.realtime is not None else on_hardware
     simulated = backend != "omega6"
 
     if path.exists():
@@ -234,8 +220,10 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
             storage.commit_questionnaires(path, f"{idx:02d}_{planned[idx - 1][0]}", res)
 
     params = draw_participant(p.population, participant_seed(p.study.seed, pid)) if backend == "sim" else None
-    display = _start_display(opts, p, hardware or backend == "mouse", ui)
-    device = _open_device(backend, loaded, pid, display)
+    hardware.warm_up(ui, p, gains.modes[0])  # no compilation, no long collection once forces are on
+    display = _start_display(opts, p, on_hardware or backend == "mouse", ui)
+    device = hardware.open_device(backend, loaded, pid, display, ui=ui, interactive=interactive,
+                                  no_watchdog=opts.no_watchdog)
     _check_stop(stop, "before the first trial")
     streams = None
     status = "interrupted"
@@ -249,8 +237,10 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
             if new_file is not None:
                 storage.create_participant_file(path, participant=pid, loaded_protocol=loaded, schedule_trials=planned,
                                                 schedule_meta=new_file, simulated=simulated,
-                                                device={"backend": backend})
+                                                device=hardware.provenance(backend, info))
                 ui.experimenter(f"new session {pid}: {path}")
+            else:
+                hardware.check_same_unit(path, info, force=opts.force, ui=ui)
             ui.experimenter(f"device: {info.model} ({info.backend}), force limit {p.safety.max_force_N:g} N, "
                             f"{'real time' if realtime else 'as fast as possible'}")
             last_done: Optional[int] = None
@@ -273,15 +263,18 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                                          seed=nxt.seed)
                 op = None if params is None else prepare_operator_trial(protocol=p, params=params, mode=mg,
                                                                          target=target, trial_seed=nxt.seed)
-                # every backend is briefed (the Omega.6 re-enables forces dropped by its watchdog between trials)
-                device.prepare_trial(TrialContext(operator=op, target=target.position, n_samples=n, chunk=chunk_length(p)))
+                # every backend is briefed (the Omega.6 checks its status: forces turned off by the device come back
+                # on after a watchdog cause, after the force button or the velocity threshold if the experimenter says)
+                hardware.prepare_device(ui, device, TrialContext(operator=op, target=target.position, n_samples=n,
+                                                                 chunk=chunk_length(p)), interactive=interactive)
                 ui.experimenter(f"trial {nxt.index}/{len(planned)}: {'mode hidden' if ui.blind else 'mode ' + nxt.mode} (seed {nxt.seed})")
                 ui.participant(f"\nTrial {nxt.index} of {len(planned)}. Keep the cursor on the target as closely as you "
                                "can, moving naturally. It lasts "
                                f"{p.trial.duration_s:g} seconds.")
+                hardware.go_to_start(ui, display, device, target.position[0], p.start, stop, trial_index=nxt.index)
                 cd_s = p.trial.countdown_s if realtime or interactive else 0.0
                 streams.marker("countdown", trial=nxt.index, seconds=cd_s)
-                countdown(ui, display, cd_s, stop)
+                hardware.live_countdown(ui, display, device, cd_s, stop, target.position[0])
                 _check_stop(stop, f"before trial {nxt.index} (nothing of it was recorded)")
                 if display is not None:
                     display.show_tracking()
@@ -303,6 +296,8 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                     rec = outcome.record
                     streams.finish_trial(rec)
                     rec.attrs["device_backend"] = backend
+                    rec.attrs["device_serial"] = info.serial or ""
+                    rec.attrs.update(hardware.idle_attrs(device))
                     rec.attrs["simulated"] = simulated
                     rec.attrs["released_stylus_grows"] = bool(mg.release.grows)  # the worst case of `gains`
                     rec.attrs["allow_active_modes"] = bool(p.safety.allow_active_modes)
@@ -327,6 +322,8 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                         if stop.is_set():
                             raise SessionInterrupted(f"interrupted during trial {nxt.index}: forces zeroed, trial saved "
                                                      "as incomplete; run the same command to resume")
+                        if outcome.forces_off is not None and interactive:
+                            continue  # the menu, then the same trial again (forces back on as prepare_device says)
                         raise TrialAborted(f"trial {nxt.index} aborted: {reason}; forces zeroed, trial saved as "
                                            "incomplete; run the same command to resume")
                     ui.experimenter(f"trial {nxt.index} {ui.mode(nxt.mode)} done: RMS {rms:.2f} mm, conflict {conf:.3f} J; "

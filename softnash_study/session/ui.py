@@ -91,38 +91,50 @@ class SessionUI:
             yield update
 
 
+#: the signals that end a session like Ctrl-C (a `kill`, a closed terminal): zero force, save, exit
+STOP_SIGNALS = {signal.SIGINT: "interrupted by the experimenter (Ctrl-C)", signal.SIGTERM: "terminated (SIGTERM)",
+                signal.SIGHUP: "the terminal closed (SIGHUP)"}
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(STOP_SIGNALS.get(signum, "signal"))
+
+
 @contextlib.contextmanager
 def keyboard_interrupt() -> "contextlib.AbstractContextManager[None]":
-    """Inside: Ctrl-C raises KeyboardInterrupt again (for blocking terminal reads: the
-    questionnaires and the experimenter's prompts); the session's handler is restored after."""
+    """Inside: Ctrl-C (and SIGTERM, SIGHUP) raise KeyboardInterrupt again (for blocking terminal reads: the
+    questionnaires and the experimenter's prompts); the session's handlers are restored after."""
     try:
-        old = signal.signal(signal.SIGINT, signal.default_int_handler)
+        old = {sig: signal.signal(sig, signal.default_int_handler if sig == signal.SIGINT else _raise_interrupt)
+               for sig in STOP_SIGNALS}
     except ValueError:  # not the main thread
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 @contextlib.contextmanager
 def sigint_to_flag(stop) -> "contextlib.AbstractContextManager[None]":
-    """Ctrl-C sets ``stop`` instead of raising KeyboardInterrupt wherever the main thread is.
+    """Ctrl-C, SIGTERM and SIGHUP set ``stop`` instead of raising wherever the main thread is.
 
     A KeyboardInterrupt raised inside h5py (a commit, a read) or a device call surfaces
     as a SystemError or leaves the library in a bad state; the flag is checked at safe
-    points instead: every servo step, the countdown, and between trials.
+    points instead: every servo step, the countdown, and between trials.  All three take
+    the same path: zero force at the next servo step, the trial saved, exit.
     """
     try:
-        old = signal.signal(signal.SIGINT, lambda s, f: stop.set("interrupted by the experimenter (Ctrl-C)"))
+        old = {sig: signal.signal(sig, lambda s, f: stop.set(STOP_SIGNALS[s])) for sig in STOP_SIGNALS}
     except ValueError:  # not the main thread
-        old = None
+        old = {}
     try:
         yield
     finally:
-        if old is not None:
-            signal.signal(signal.SIGINT, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def countdown(ui: SessionUI, display, seconds: float, stop) -> None:
@@ -138,7 +150,7 @@ def countdown(ui: SessionUI, display, seconds: float, stop) -> None:
         if left <= 0:
             break
         if display is not None:
-            display.showcountdown(left)
+            display.show_countdown(left)
         whole = int(np.ceil(left))
         if whole != shown:
             ui.participant(f"  {whole} ...")

@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 
 from softnash_study.errors import InputError
-from softnash_study.records import SAMPLE_FIELDS, SIM_FIELDS, trial_key
+from softnash_study.records import DEVICE_FIELDS, SAMPLE_FIELDS, SIM_FIELDS, trial_key
 from softnash_study.storage.atomic import _one_line
 
 
@@ -36,7 +36,7 @@ TRIAL_ATTRS = ("mode", "kind", "tau", "trial_index", "seed", "complete", "starte
 QUESTIONNAIRE_ATTRS = ("item_ids", "response_times_s", "score", "scripted", "complete", "reverse_scored")
 #: attributes of a group under /aborted besides the trial attributes
 ABORTED_ATTRS = ("moved_reason", "moved_at")
-ALL_FIELDS = {**SAMPLE_FIELDS, **SIM_FIELDS}
+ALL_FIELDS = {**SAMPLE_FIELDS, **DEVICE_FIELDS, **SIM_FIELDS}
 _INT64 = np.iinfo(np.int64)
 
 

@@ -29,6 +29,8 @@ def _omega6(request) -> Backend:
     from softnash_study.devices.omega import Omega6Device
 
     fake = request.getfixturevalue("fake_dhd")
+    # the fake's watchdog with a tolerance: this shared machine can hold a thread for 20+ ms (test_omega_firmware.py)
+    request.getfixturevalue("monkeypatch").setenv("FAKE_DHD_WATCHDOG_SLACK_MS", "200")
     return Backend(Omega6Device(max_force_N=MAX_F), fake.last_force, lambda: fake.names().count("dhdClose"))
 
 

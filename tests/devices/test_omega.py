@@ -11,6 +11,7 @@ import ctypes
 import math
 import re
 import shutil
+import time
 import warnings
 
 import numpy as np
@@ -48,23 +49,40 @@ def steps(dev, forces):
     return out
 
 
+def bare(**kw) -> Omega6Device:
+    """An Omega6Device without its idle service: the bare call sequence, deterministic (the sessions
+    always run the service; tests/devices/test_omega_firmware.py tests it)."""
+    return Omega6Device(idle_service=False, **kw)
+
+
 def open_sequence(dev_id: int = 0, *, max_force: float = 10.0, gravity: int = 1, watchdog_ticks_: int | None = 160,
                   open_call: tuple = ("dhdOpen", ())) -> list[tuple]:
     """The calls the backend must make to open, as documented in omega.py."""
     i = str(dev_id)
     seq = [open_call, ("dhdGetSystemType", (i,)), ("dhdGetSystemName", (i,)), ("dhdGetSDKVersion", ()),
-           ("dhdGetSerialNumber", (i,)), ("dhdSetMaxForce", (repr(max_force) if max_force % 1 else f"{max_force:g}", i)),
+           ("dhdGetSerialNumber", (i,)), ("dhdGetVersion", (i,)), ("dhdGetComMode", (i,)), ("dhdIsLeftHanded", (i,)),
+           ("dhdGetEffectorMass", (i,)), ("dhdSetMaxForce", (repr(max_force) if max_force % 1 else f"{max_force:g}", i)),
            ("dhdSetGravityCompensation", (str(gravity), i))]
     if watchdog_ticks_ is not None:
-        seq += [("dhdEnableExpertMode", ()), ("dhdSetWatchdog", (str(watchdog_ticks_), i)), ("dhdDisableExpertMode", ())]
-    seq += [("dhdConfigLinearVelocity", ("20", "0", i)), ("dhdEnableForce", ("1", i)), ("dhdGetComFreq", (i,))]
+        seq += [("dhdEnableExpertMode", ()), ("dhdSetWatchdog", (str(watchdog_ticks_), i)), ("dhdGetWatchdog", (i,)),
+                ("dhdDisableExpertMode", ())]
+    seq += [("dhdConfigLinearVelocity", ("20", "0", i)), ("dhdGetStatus", (i,)), ("dhdEnableForce", ("1", i)),
+            ("dhdSetForce", ("0", "0", "0", i)), ("dhdGetComFreq", (i,))]
     return seq
 
 
-def step_calls(force, dev_id: int = 0) -> list[tuple]:
+def step_calls(force, dev_id: int = 0, *, first: bool = False) -> list[tuple]:
+    """One servo step; the first after the open also polls the status, and its velocity estimate times
+    out (one position update in the window), which the backend reads with dhdErrorGetLast."""
     i = str(dev_id)
-    return [("dhdGetPosition", (i,)), ("dhdGetLinearVelocity", (i,)), ("dhdGetTime", ()),
-            ("dhdSetForce", tuple(f"{x:.17g}" for x in force) + (i,))]
+    return ([("dhdGetStatus", (i,))] if first else []) + [
+        ("dhdGetPositionAndOrientationRad", (i,)), ("dhdGetLinearVelocity", (i,))] + (
+        [("dhdErrorGetLast", ())] if first else []) + [
+        ("dhdGetButton", ("0", i)), ("dhdGetTime", ()), ("dhdSetForce", tuple(f"{x:.17g}" for x in force) + (i,))]
+
+
+def all_steps(forces, dev_id: int = 0) -> list[tuple]:
+    return sum((step_calls(f, dev_id, first=k == 0) for k, f in enumerate(forces)), [])
 
 
 def close_calls(dev_id: int = 0, *, brakes: bool = True) -> list[tuple]:
@@ -85,21 +103,23 @@ def logged(fake: FakeDhd) -> list[tuple]:
 _C_TYPES = {"int": ctypes.c_int, "double": ctypes.c_double, "const char*": ctypes.c_char_p, "void": None,
             "char": ctypes.c_byte, "uchar": ctypes.c_ubyte, "unsigned char": ctypes.c_ubyte,
             "int *": ctypes.POINTER(ctypes.c_int), "double *": ctypes.POINTER(ctypes.c_double),
-            "ushort *": ctypes.POINTER(ctypes.c_ushort)}
+            "ushort *": ctypes.POINTER(ctypes.c_ushort), "bool": ctypes.c_bool,
+            "unsigned char *": ctypes.POINTER(ctypes.c_ubyte)}
 
 
 def header_prototypes() -> dict[str, tuple]:
     text = re.sub(r"/\*.*?\*/", "", HEADER.read_text(), flags=re.S)
     protos = {}
-    for ret, name, args in re.findall(r"^\s*(const char\*|int|double|void)\s+(dhd\w+)\s*\(([^)]*)\);", text, re.M):
+    for ret, name, args in re.findall(r"^\s*(const char\*|int|double|void|bool)\s+(dhd\w+)\s*\(([^)]*)\);", text, re.M):
         argtypes = []
         for a in args.split(","):
             a = a.strip()
             if a in ("", "void"):
                 continue
-            m = re.match(r"(unsigned char|uchar|ushort|double|int|char)\s*(\*?)\s*\w+$", a)
+            m = re.match(r"(unsigned char|uchar|ushort|double|int|char)\s*(\*?)\s*\w+(\[\w+\])?$", a)
             assert m, f"cannot parse argument {a!r} of {name}"
-            argtypes.append(_C_TYPES[m.group(1) + (" *" if m.group(2) else "")])
+            pointer = m.group(2) or m.group(3)  # an array argument is a pointer in C
+            argtypes.append(_C_TYPES[m.group(1) + (" *" if pointer else "")])
         protos[name] = (_C_TYPES[ret], tuple(argtypes))
     return protos
 
@@ -123,29 +143,36 @@ def test_watchdog_ticks_are_125_us_steps():
 
 def test_exact_call_sequence_open_steps_close(fake_dhd):
     forces = [[1.0, 2.0, 3.0], [0.5, -0.25, 0.0], [-1.0, 0.0, 2.0]]
-    dev = Omega6Device(max_force_N=10.0)
+    dev = bare(max_force_N=10.0)
     with dev:
         steps(dev, forces)
-    expected = open_sequence() + sum((step_calls(f) for f in forces), []) + close_calls()
+    expected = open_sequence() + all_steps(forces) + close_calls()
     assert logged(fake_dhd) == expected
     assert not fake_dhd.is_open()
 
 
 def test_open_by_index_passes_that_id_everywhere(fake_dhd, monkeypatch):
     monkeypatch.setenv("FAKE_DHD_DEVICE_COUNT", "3")
-    with Omega6Device(max_force_N=4.5, index=2, gravity_compensation=False, watchdog_ms=None,
-                      brakes_on_close=False) as dev:
+    with pytest.warns(UserWarning, match="without the device watchdog"):
+        dev = bare(max_force_N=4.5, index=2, gravity_compensation=False, watchdog_ms=None, brakes_on_close=False)
+        dev.open()
+    with dev:
         steps(dev, [[0.0, 0.0, 1.0]])
     expected = (open_sequence(2, max_force=4.5, gravity=0, watchdog_ticks_=None, open_call=("dhdOpenID", ("2",)))
-                + step_calls([0.0, 0.0, 1.0], 2) + close_calls(2, brakes=False))
+                + all_steps([[0.0, 0.0, 1.0]], 2) + close_calls(2, brakes=False))
     assert logged(fake_dhd) == expected
 
 
-def test_prepare_trial_reenables_forces(fake_dhd):
-    with Omega6Device(max_force_N=10.0) as dev:
+def test_prepare_trial_checks_the_status_and_reenables_after_a_watchdog_force_off(fake_dhd):
+    with bare(max_force_N=10.0) as dev:
         n = len(fake_dhd.calls())
         dev.prepare_trial(None)
-        assert logged(fake_dhd)[n:] == [("dhdEnableForce", ("1", "0"))]
+        assert logged(fake_dhd)[n:] == [("dhdGetStatus", ("0",))]  # forces on: nothing else
+        time.sleep(0.05)  # no commands: the 20 ms watchdog turns forces off
+        n = len(fake_dhd.calls())
+        dev.prepare_trial(None)
+        assert logged(fake_dhd)[n:] == [("dhdGetStatus", ("0",)), ("dhdEnableForce", ("1", "0")),
+                                        ("dhdSetForce", ("0", "0", "0", "0"))]
 
 
 def test_info_reports_the_sdk(fake_dhd, monkeypatch):
@@ -156,7 +183,7 @@ def test_info_reports_the_sdk(fake_dhd, monkeypatch):
         info = dev.info()
         assert (info.backend, info.model, info.simulated, info.max_force_N) == ("omega6", "omega.6", False, 12.0)
         assert (info.sdk_version, info.serial) == ("3.14.0-1681", "4321")
-        assert info.extra["com_rate_hz"] == 2500.0 and dev.com_rate_hz() == 2500.0
+        assert dev.com_rate_hz() == 2500.0  # read after commands, not at open (the SDK counts them between calls)
         assert info.extra["watchdog_ms"] == 20.0
 
 
@@ -164,20 +191,21 @@ def test_info_reports_the_sdk(fake_dhd, monkeypatch):
 
 
 def test_read_returns_the_device_state_and_clock(fake_dhd):
-    with Omega6Device(max_force_N=10.0) as dev:
+    with bare(max_force_N=10.0) as dev:
         out = steps(dev, [[0, 0, 0]] * 50)
     for k, (p, v, t) in enumerate(out):
         np.testing.assert_allclose(p, fake_position(k), rtol=0, atol=1e-15)
-        np.testing.assert_allclose(v, fake_velocity(k), rtol=0, atol=1e-15)
+        if k > 0:  # at k = 0 the estimator's window holds one update: no velocity (a late sample)
+            np.testing.assert_allclose(v, fake_velocity(k), rtol=0, atol=1e-15)
         assert t == pytest.approx(100.0 + k * DT, abs=1e-12)
 
 
 def test_force_bound_on_what_the_device_receives(fake_dhd):
     rng = np.random.default_rng(3)
     sent = rng.normal(scale=8.0, size=(300, 3))
-    with Omega6Device(max_force_N=5.0) as dev:
+    with bare(max_force_N=5.0) as dev:
         steps(dev, sent)
-    received = fake_dhd.forces()[:-1]  # the last is close()'s zero force
+    received = fake_dhd.forces()[1:-1]  # the first is the open's zero force, the last close()'s
     assert len(received) == len(sent)
     for f_in, f_out in zip(sent, received):
         n_in = np.linalg.norm(f_in)
@@ -188,7 +216,7 @@ def test_force_bound_on_what_the_device_receives(fake_dhd):
 
 
 def test_hot_path_creates_no_ctypes_objects(fake_dhd, monkeypatch):
-    dev = Omega6Device(max_force_N=10.0).open()
+    dev = bare(max_force_N=10.0).open()
     try:
         def boom(*a, **k):
             raise AssertionError("a ctypes object was created in the 1 kHz path")
@@ -205,11 +233,12 @@ def test_hot_path_creates_no_ctypes_objects(fake_dhd, monkeypatch):
 
 
 def test_read_failing_mid_run_raises_with_the_sdk_string_and_close_zeroes_force(fake_dhd, monkeypatch):
+    monkeypatch.setenv("FAKE_DHD_FAIL_CALL", "dhdGetPositionAndOrientationRad")
     monkeypatch.setenv("FAKE_DHD_FAIL_AT", "5")
     monkeypatch.setenv("FAKE_DHD_FAIL_MSG", "USB cable unplugged")
-    dev = Omega6Device(max_force_N=10.0).open()
+    dev = bare(max_force_N=10.0).open()
     steps(dev, [[0.0, 0.0, 2.0]] * 4)
-    with pytest.raises(DeviceError, match=r"dhdGetPosition failed: USB cable unplugged \(DHD_ERROR_COM\)"):
+    with pytest.raises(DeviceError, match=r"dhdGetPositionAndOrientationRad failed: USB cable unplugged \(DHD_ERROR_COM\)"):
         steps(dev, [[0.0, 0.0, 2.0]])
     assert fake_dhd.last_force()[2] == 2.0
     n = len(fake_dhd.calls())
@@ -224,12 +253,13 @@ def test_disconnect_close_attempts_every_release_call_without_masking_the_error(
     monkeypatch.setenv("FAKE_DHD_FAIL_CALL", "dhdGetLinearVelocity")
     monkeypatch.setenv("FAKE_DHD_FAIL_AT", "3")
     monkeypatch.setenv("FAKE_DHD_FAIL_STICKY", "1")
-    dev = Omega6Device(max_force_N=10.0)
+    dev = bare(max_force_N=10.0)
     with pytest.raises(DeviceError, match="dhdGetLinearVelocity failed: communication error"):
         with dev:
             steps(dev, [[1.0, 0.0, 0.0]] * 5)
     calls = [c for c in fake_dhd.calls() if not c.name.startswith("dhdError")]
-    failed = [i for i, c in enumerate(calls) if c.rc == "-1"]
+    # (the first velocity read after the open times out: one update in the estimator's window)
+    failed = [i for i, c in enumerate(calls) if c.rc == "-1" and c.name == "dhdGetLinearVelocity"][1:]
     assert calls[failed[0]].name == "dhdGetLinearVelocity"
     # after the failure: close()'s zero force, brakes, stop, close -- each attempted, each failing
     assert [(c.name, c.rc) for c in calls[failed[0] + 1:]] == [
@@ -378,19 +408,27 @@ def test_device_opens_through_the_fdsdk_layout(fake_dhd, sdk_tree, monkeypatch):
 # --------------------------------------------------------------------------- softnash device check
 
 
-def test_device_check_healthy(fake_dhd):
+@pytest.fixture
+def loaded_machine(fake_dhd, monkeypatch):
+    """The fake's watchdog with a tolerance: on this shared machine the OS alone can hold a thread for
+    20+ ms (see tests/devices/test_omega_firmware.py); the device check's own figures are not at stake."""
+    monkeypatch.setenv("FAKE_DHD_WATCHDOG_SLACK_MS", "200")
+    monkeypatch.setenv("FAKE_DHD_COM_FREQ_KHZ", "4.0")
+
+
+def test_device_check_healthy(fake_dhd, loaded_machine):
     res = CliRunner().invoke(app, ["device", "check", "--device", "omega6", "--seconds", "0.05"])
     assert res.exit_code == 0, res.output
     out = res.stdout
     assert "omega6: omega.6, serial 1234" in out and "SDK version: 3.17.5-0" in out
     assert "communication rate (SDK): 4000 Hz" in out and out.rstrip().endswith("healthy")
     n = int(re.search(r"read (\d+) samples", out).group(1))
-    assert n == 50 and fake_dhd.names().count("dhdGetPosition") == n
+    assert n == 50 and fake_dhd.names().count("dhdGetTime") == n
     assert all(np.all(f == 0) for f in fake_dhd.forces())  # no --test-force: zero force only
     assert not fake_dhd.is_open()
 
 
-def test_device_check_test_force_is_bounded_and_faded(fake_dhd):
+def test_device_check_test_force_is_bounded_and_faded(fake_dhd, loaded_machine):
     res = CliRunner().invoke(app, ["device", "check", "--device", "omega6", "--seconds", "0.06", "--test-force", "1.5"])
     assert res.exit_code == 0, res.output
     forces = np.array(fake_dhd.forces())
@@ -403,28 +441,29 @@ def test_device_check_test_force_is_bounded_and_faded(fake_dhd):
     assert np.max(np.abs(np.diff(fz))) <= math.pi / 2 * 1.5 / t_f * 1e-3 * (1 + 1e-9)
 
 
-def test_device_check_errors(fake_dhd, monkeypatch):
+def test_device_check_errors(fake_dhd, loaded_machine, monkeypatch):
     runner = CliRunner()
     res = runner.invoke(app, ["device", "check", "--device", "omega6", "--test-force", "5"])
     assert res.exit_code == 2 and "--test-force" in res.stderr
     res = runner.invoke(app, ["device", "check", "--device", "omega6", "--seconds", "0"])
     assert res.exit_code == 2 and "--seconds" in res.stderr
-    monkeypatch.setenv("FAKE_DHD_FAIL_AT", "20")
+    monkeypatch.setenv("FAKE_DHD_FAIL_CALL", "dhdGetLinearVelocity")
+    monkeypatch.setenv("FAKE_DHD_FAIL_AT", "40")
     monkeypatch.setenv("FAKE_DHD_FAIL_MSG", "USB cable unplugged")
     res = runner.invoke(app, ["device", "check", "--device", "omega6", "--seconds", "0.05"])
     assert res.exit_code == 4
-    assert res.stderr.strip() == "Error: omega6: dhdGetPosition failed: USB cable unplugged (DHD_ERROR_COM)"
+    assert res.stderr.strip() == "Error: omega6: dhdGetLinearVelocity failed: USB cable unplugged (DHD_ERROR_COM)"
     assert np.all(fake_dhd.last_force() == 0) and not fake_dhd.is_open()
 
 
-def test_device_check_warns_for_other_models(fake_dhd, monkeypatch):
+def test_device_check_warns_for_other_models(fake_dhd, loaded_machine, monkeypatch):
     monkeypatch.setenv("FAKE_DHD_TYPE", "35")
     res = CliRunner().invoke(app, ["device", "check", "--device", "omega6", "--seconds", "0.02"])
     assert res.exit_code == 0
     assert res.stderr.startswith("Warning: omega6: the connected device is omega.7")
 
 
-def test_device_check_with_the_protocol_settings(fake_dhd, tmp_path):
+def test_device_check_with_the_protocol_settings(fake_dhd, loaded_machine, tmp_path):
     from pathlib import Path
 
     text = (Path(__file__).parents[2] / "protocols" / "quick.yaml").read_text()

@@ -70,6 +70,12 @@
  *   FAKE_DHD_SATURATION_N=f     motor saturation (above)
  *   FAKE_DHD_STALL_AT_FORCE=n, FAKE_DHD_STALL_MS=ms          a host stall (above)
  *   FAKE_DHD_CLOCK=monotonic    dhdGetTime on the wall clock
+ *   FAKE_DHD_COMPLIANCE_MM_PER_N=c  the handle gives way to the applied force: c F is added to
+ *                               the trajectory (a lightly held handle; for the axis-sign test)
+ *   FAKE_DHD_REVERSED_AXES=xyz  ... with the sign of these axes reversed (a wrong device frame)
+ *   FAKE_DHD_WATCHDOG_SLACK_MS=t  tolerance added to the watchdog duration, for tests of a whole
+ *                               session on a loaded, shared machine whose scheduler alone can hold a
+ *                               thread for 20+ ms (default 0: the documented duration exactly)
  *   FAKE_DHD_FAIL_CALL=name     the function that fails (default dhdGetPosition)
  *   FAKE_DHD_FAIL_AT=n          ... at its n-th call since the open (1-based; 0 = never)
  *   FAKE_DHD_FAIL_MSG=text      the error string then returned by dhdErrorGetLastStr
@@ -121,6 +127,8 @@ static struct {
   unsigned short serial;
   int sdk[4];
   double amplitude, freq, dt, com_khz, firmware, mass, saturation_N, calibrate_after_s, off_at_s, stall_ms_cfg;
+  double watchdog_slack_s, compliance;
+  double axis_sign[3];
   unsigned button_mask;
   /* state */
   int open, id, failed, force_enabled, expert, gravity, reset_mode, off_cause;
@@ -206,6 +214,10 @@ static void configure(void) {
   S.saturation_N = env_double("FAKE_DHD_SATURATION_N", 12.0);
   S.stall_at_force = env_long("FAKE_DHD_STALL_AT_FORCE", 0);
   S.stall_ms_cfg = env_double("FAKE_DHD_STALL_MS", 0.0);
+  S.watchdog_slack_s = env_double("FAKE_DHD_WATCHDOG_SLACK_MS", 0.0) * 1e-3;
+  S.compliance = env_double("FAKE_DHD_COMPLIANCE_MM_PER_N", 0.0) * 1e-3;
+  const char *rev = env_str("FAKE_DHD_REVERSED_AXES", "");
+  for (int i = 0; i < 3; i++) S.axis_sign[i] = strchr(rev, "xyz"[i]) ? -1.0 : 1.0;
   S.clock_wall = strcmp(env_str("FAKE_DHD_CLOCK", "counter"), "monotonic") == 0;
   snprintf(S.fail_call, sizeof S.fail_call, "%s", env_str("FAKE_DHD_FAIL_CALL", "dhdGetPosition"));
   S.fail_at = env_long("FAKE_DHD_FAIL_AT", 0);
@@ -280,7 +292,7 @@ static void firmware_tick(void) {
     S.off_at_s = -1.0;
   }
   if (S.force_enabled && S.watchdog > 0) {
-    double window = WATCHDOG_TICK_S * (double)S.watchdog;
+    double window = WATCHDOG_TICK_S * (double)S.watchdog + S.watchdog_slack_s;
     if (now - S.last_cmd_t > window) force_off(DHD_FORCE_OFF_WATCHDOG, S.last_cmd_t + window);
   }
   if (S.reset_mode && S.calibrate_after_s >= 0 && now - S.t_open >= S.calibrate_after_s) S.reset_mode = 0;
@@ -684,9 +696,10 @@ int dhdConfigLinearVelocity(int ms, int mode, char ID) {
 static void trajectory(double *px, double *py, double *pz) {
   double t = (double)S.n_pos * S.dt, w = 2.0 * FAKE_PI * S.freq;
   S.last_phase_t = t;
-  *px = S.amplitude * sin(w * t);
-  *py = S.amplitude * sin(w * t + 2.0 * FAKE_PI / 3.0);
-  *pz = S.amplitude * sin(w * t + 4.0 * FAKE_PI / 3.0);
+  double give = S.force_enabled ? S.compliance : 0.0;  /* the handle gives way to the applied force */
+  *px = S.amplitude * sin(w * t) + give * S.axis_sign[0] * S.force[0];
+  *py = S.amplitude * sin(w * t + 2.0 * FAKE_PI / 3.0) + give * S.axis_sign[1] * S.force[1];
+  *pz = S.amplitude * sin(w * t + 4.0 * FAKE_PI / 3.0) + give * S.axis_sign[2] * S.force[2];
   S.n_pos++;
   position_update();
 }

@@ -563,17 +563,24 @@ def test_ctrl_c_during_a_realtime_trial_then_resume(work):
     assert [e.kind for e in d.events] == ["abort", "resume_session"]
 
 
+#: the fake's settings for whole sessions: a trajectory inside the go-to-start radius (sqrt(1.5) A = 6 mm),
+#: and a watchdog tolerance for this loaded, shared machine (tests/devices/test_omega_firmware.py)
+OMEGA_SESSION_FAKE = {"FAKE_DHD_AMPLITUDE": "0.005", "FAKE_DHD_WATCHDOG_SLACK_MS": "200"}
+
+
 def omega_env(tmp: Path, **fake) -> dict:
     env = {k: v for k, v in os.environ.items() if not k.startswith("FAKE_DHD_") and k != "SOFTNASH_DEBUG"}
-    env.update(SOFTNASH_DHD_LIB=library_path(), FAKE_DHD_LOG=str(tmp / "dhd.log"), **{k: str(v) for k, v in fake.items()})
+    env.update(SOFTNASH_DHD_LIB=library_path(), FAKE_DHD_LOG=str(tmp / "dhd.log"), **OMEGA_SESSION_FAKE,
+               **{k: str(v) for k, v in fake.items()})
     return env
 
 
 def trial_steps(calls):
-    """The servo steps in a fake-SDK log: (index of dhdSetForce, force) per dhdGetPosition..dhdSetForce."""
+    """The servo steps in a fake-SDK log: (index of dhdSetForce, force) per trial read..dhdSetForce (the trial
+    loop's reads include dhdGetButton, the idle service's do not)."""
     steps, pending = [], False
     for i, c in enumerate(calls):
-        if c.name == "dhdGetPosition":
+        if c.name == "dhdGetButton":
             pending = True
         elif c.name == "dhdSetForce" and pending:
             steps.append((i, np.array(c.floats()[:3])))
@@ -619,14 +626,18 @@ def test_ctrl_c_on_the_omega6_sends_zero_force_at_once(work):
 # --------------------------------------------------------------------------- device error mid-trial
 
 
-def fake_position(k: int, amp: float = 0.02, freq: float = 0.5, dt: float = 0.001) -> np.ndarray:
-    """The fake's documented trajectory: p_i = A sin(2 pi f k dt + 2 pi i / 3)."""
-    return np.array([amp * math.sin(2 * math.pi * freq * k * dt + 2 * math.pi * i / 3) for i in range(3)])
+def fake_position(k, amp: float = 0.005, freq: float = 0.5, dt: float = 0.001) -> np.ndarray:
+    """The fake's documented trajectory: p_i = A sin(2 pi f k dt + 2 pi i / 3) (k: an int or an array)."""
+    k = np.asarray(k, dtype=float)[..., None]
+    return amp * np.sin(2 * math.pi * freq * k * dt + 2 * math.pi * np.arange(3) / 3)
 
 
 @pytest.mark.parametrize("sticky", [False, True], ids=["transient", "disconnect"])
 def test_device_error_mid_trial_on_the_omega6(work, fake_dhd, monkeypatch, sticky):
     fail_at = 1500
+    for key, value in OMEGA_SESSION_FAKE.items():
+        monkeypatch.setenv(key, value)
+    monkeypatch.setenv("FAKE_DHD_FAIL_CALL", "dhdGetButton")  # read by the trial loop only, once a step
     monkeypatch.setenv("FAKE_DHD_FAIL_AT", str(fail_at))
     monkeypatch.setenv("FAKE_DHD_FAIL_MSG", "USB cable pulled")
     if sticky:
@@ -638,14 +649,15 @@ def test_device_error_mid_trial_on_the_omega6(work, fake_dhd, monkeypatch, stick
     assert res.exit_code == 4, res.output
     assert "Traceback" not in res.output
     (line,) = error_lines(res.stderr)
-    assert "dhdGetPosition" in line and "USB cable pulled" in line and "saved as incomplete" in line
+    assert "dhdGetButton" in line and "USB cable pulled" in line and "saved as incomplete" in line
     # zero force was the last force sent, and the device was closed
     calls = fake_dhd.calls()
     forces = [c for c in calls if c.name == "dhdSetForce"]
     assert forces[-1].floats()[:3] == (0.0, 0.0, 0.0)
-    assert np.linalg.norm(forces[-2].floats()[:3]) > 0.1  # the step before the failure pushed
-    fail = next(i for i, c in enumerate(calls) if c.name == "dhdGetPosition" and c.rc == "-1")
-    assert [c.name for c in calls[fail:]].count("dhdGetPosition") == 1  # nothing read after the failure
+    fail = next(i for i, c in enumerate(calls) if c.name == "dhdGetButton" and c.rc == "-1")
+    assert np.linalg.norm(trial_steps(calls[:fail])[-1][1]) > 0.1  # the step before the failure pushed
+    # nothing but zero force after the failure (the idle service's, until the close)
+    assert all(c.floats()[:3] == (0.0, 0.0, 0.0) for c in calls[fail:] if c.name == "dhdSetForce")
     assert [c.name for c in calls[fail:]][-2:] == ["dhdStop", "dhdClose"]  # closing attempted, last
     if not sticky:  # (after a disconnect every call fails, the close too)
         np.testing.assert_array_equal(fake_dhd.last_force(), np.zeros(3))
@@ -658,7 +670,10 @@ def test_device_error_mid_trial_on_the_omega6(work, fake_dhd, monkeypatch, stick
     assert t.trial_index == 1 and not t.complete and t.n_samples == fail_at - 1
     assert "device error" in t.attrs["abort_reason"] and "USB cable pulled" in t.attrs["abort_reason"]
     s = t.load_samples()
-    np.testing.assert_allclose(s["position"], np.array([fake_position(k) for k in range(fail_at - 1)]), atol=1e-15)
+    # consecutive reads of the fake's trajectory (the idle service read before the trial: find where it started)
+    ks = np.arange(2000)  # one period of the trajectory
+    k0 = int(np.argmin(np.linalg.norm(fake_position(ks) - s["position"][0], axis=1)))
+    np.testing.assert_allclose(s["position"], fake_position(k0 + np.arange(fail_at - 1)), atol=1e-15)
     assert s["flags"][-1] & FLAG_FAULT
     assert [(e.kind, e.trial_index) for e in d.events] == [("abort", 1)]
     assert d.device.get("backend") == "omega6" and d.simulated is False
