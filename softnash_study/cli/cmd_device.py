@@ -13,6 +13,13 @@ the raised-cosine window
 so the force starts and ends at zero without a jump; N is at most 2 N.  The device is
 healthy when every read is finite and the device clock never runs backwards; otherwise
 the command fails with a one-line DeviceError (exit 4).
+
+On the Omega.6 it also prints the device status before and after streaming
+(:func:`~softnash_study.devices.check.status_lines`: the ``dhdGetStatus`` bits, calibration,
+forces on/off with the cause, the com mode); the communication rate is read after the
+stream, i.e. under a force loop.  ``--axis-test N`` pushes +-N along each axis and checks
+the sign of each displacement, ``--sweep`` asks the experimenter to visit the protocol
+box's corners (:mod:`softnash_study.devices.check`).
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ import typer
 
 from softnash_study.cli import app, handle_errors, warn
 from softnash_study.cli.options import DeviceOpt
+from softnash_study.devices import check as checks
 from softnash_study.errors import DeviceError, InputError
 
 #: the largest --test-force, N (a gentle push a participant can always overcome)
@@ -176,6 +184,12 @@ def check(
                                                         "with a stationary target: move the handle off, let go; "
                                                         "reports whether it settles (needs --protocol; exit 1 if "
                                                         "not).")] = None,
+    axis_test: Annotated[Optional[float], typer.Option("--axis-test", help=f"Also push +-N along each axis "
+                                                       f"(at most {TEST_FORCE_MAX_N:g} N; hold the handle "
+                                                       f"lightly) and check the sign of each displacement.")] = None,
+    sweep: Annotated[bool, typer.Option("--sweep", help="Also visit the corners of the protocol's workspace box "
+                                        "and report which are reachable (needs --protocol).")] = False,
+    sweep_seconds: Annotated[float, typer.Option("--sweep-seconds", help="Time to reach each corner, s.")] = 15.0,
 ) -> None:
     """Open the device, report its type, SDK version and communication rate, stream positions, close."""
     from softnash_study.devices.base import open_device
@@ -186,6 +200,12 @@ def check(
         raise InputError(f"--test-force: must be in (0, {TEST_FORCE_MAX_N:g}] N, got {test_force:g}")
     if release_test is not None and protocol is None:
         raise InputError("--release-test: needs --protocol (the mode's fixture and the safety bounds come from it)")
+    if axis_test is not None and not (math.isfinite(axis_test) and 0 < axis_test <= TEST_FORCE_MAX_N):
+        raise InputError(f"--axis-test: must be in (0, {TEST_FORCE_MAX_N:g}] N, got {axis_test:g}")
+    if sweep and protocol is None:
+        raise InputError("--sweep: needs --protocol (the workspace box to visit)")
+    if not (math.isfinite(sweep_seconds) and 0 < sweep_seconds <= 600):
+        raise InputError(f"--sweep-seconds: must be in (0, 600], got {sweep_seconds:g}")
     proto = None
     if protocol is not None:
         from softnash_study.config.protocol import load_protocol
@@ -213,7 +233,16 @@ def check(
             if not run_release_check(dev, proto, release_test, out=typer.echo).settled:
                 raise typer.Exit(1)
             return
-        report = check_device(dev, seconds=seconds, rate_hz=rate_hz, test_force_N=test_force)
+        for line in checks.status_lines(dev):
+            typer.echo(line)
+        with dev.servo():  # the stream owns the device (the Omega.6's idle service hands over, then back)
+            report = check_device(dev, seconds=seconds, rate_hz=rate_hz, test_force_N=test_force)
+        after = checks.status_lines(dev)
+        axes = checks.axis_sign_test(dev, force_N=axis_test, rate_hz=rate_hz) if axis_test else []
+        corners = (checks.workspace_sweep(dev, proto.safety.workspace.min_m, proto.safety.workspace.max_m,
+                                          prompt=lambda text: typer.echo(text, err=True), rate_hz=rate_hz,
+                                          seconds_per_corner=sweep_seconds)
+                   if sweep else [])
     if report.com_rate_hz is not None:
         typer.echo(f"communication rate (SDK): {report.com_rate_hz:.0f} Hz")
     typer.echo(f"read {report.n_samples} samples in {report.elapsed_s:.2f} s ({report.loop_rate_hz:.0f} Hz); device "
@@ -226,6 +255,18 @@ def check(
         typer.echo(f"test force: {report.test_force_N:g} N along +z for {seconds:g} s (raised-cosine fade "
                    f"{seconds / 3:.2g} s), peak sent {report.test_force_peak_N:.3f} N; z moved "
                    f"{_fmt_mm(report.test_displacement_m)} mm")
+    for line in after:
+        typer.echo(f"after streaming: {line}")
+    for a in axes:
+        typer.echo(f"axis {a.axis}: a {'+' if a.sign > 0 else '-'}{axis_test:g} N push moved {_fmt_mm(a.displacement_m)} mm: "
+                   f"{a.verdict}")
+    for c in corners:
+        where = ", ".join(f"{x * 1e3:+.0f}" for x in c.corner)
+        typer.echo(f"corner ({where}) mm: {'reached' if c.reached else 'not reached'} (closest {c.closest_m * 1e3:.1f} mm)")
     for note in report.notes:
         warn(note)
+    if any(a.verdict == "reversed" for a in axes):
+        wrong = sorted({a.axis for a in axes if a.verdict == "reversed"})
+        raise DeviceError(f"device check: a push moved the handle the other way (axis {', '.join(wrong)}): check the "
+                          "device frame and its handedness")
     typer.echo("healthy")
