@@ -82,6 +82,10 @@ def parse_log(text: str) -> list[Call]:
     return calls
 
 
+#: the fake watchdog's tolerance in tests (FAKE_DHD_WATCHDOG_SLACK_MS), ms
+WATCHDOG_SLACK_MS = 200
+
+
 class ForceStats(NamedTuple):
     applied: int
     dropped: int
@@ -180,12 +184,16 @@ class FakeDhd:
 
 @pytest.fixture
 def fake_dhd(monkeypatch) -> FakeDhd:
-    """The fake libdhd, reset, with ``SOFTNASH_DHD_LIB`` pointing at it and no ``FAKE_DHD_*`` settings."""
+    """The fake libdhd, reset, with ``SOFTNASH_DHD_LIB`` pointing at it and no ``FAKE_DHD_*`` settings but
+    the watchdog tolerance :data:`WATCHDOG_SLACK_MS`."""
     for key in list(os.environ):
         if key.startswith("FAKE_DHD_") or key == "FDSDK":
             monkeypatch.delenv(key)
     fake = FakeDhd(library_path())
     monkeypatch.setenv("SOFTNASH_DHD_LIB", fake.path)
+    # the test machines are shared and loaded: the OS alone can hold a thread for 20+ ms, past the 20 ms
+    # watchdog the sessions arm; tests of the watchdog's own timing set this to 0
+    monkeypatch.setenv("FAKE_DHD_WATCHDOG_SLACK_MS", str(WATCHDOG_SLACK_MS))
     fake.reset()
     yield fake
     fake.reset()

@@ -33,7 +33,7 @@ from softnash_study.config.protocol import load_protocol
 from softnash_study.control.modes import compute_gains
 from softnash_study.errors import DeviceError, InputError, SessionInterrupted, TrialAborted
 from softnash_study.records import QuestionnaireResult, TrialRecord
-from softnash_study.session import hardware
+from softnash_study.session import haptic
 from softnash_study.session.menu import between_trials
 from softnash_study.session.resume import check_resume, participant_path, resolve_schedule
 from softnash_study.session.ui import SessionUI, keyboard_interrupt, sigint_to_flag
@@ -133,8 +133,8 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
     ui.blind = ui.blind or opts.blind
     interactive = opts.interactive if opts.interactive is not None else (answers is None and ui.inp.isatty())
     ui.interactive = interactive
-    on_hardware = backend == "omega6"
-    realtime = opts.realtime if opts.realtime is not None else on_hardware
+    hardware = backend == "omega6"
+    realtime = opts.realtime if opts.realtime is not None else hardware
     simulated = backend != "omega6"
 
     if path.exists():
@@ -220,9 +220,9 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
             storage.commit_questionnaires(path, f"{idx:02d}_{planned[idx - 1][0]}", res)
 
     params = draw_participant(p.population, participant_seed(p.study.seed, pid)) if backend == "sim" else None
-    hardware.warm_up(ui, p, gains.modes[0])  # no compilation, no long collection once forces are on
-    display = _start_display(opts, p, on_hardware or backend == "mouse", ui)
-    device = hardware.open_device(backend, loaded, pid, display, ui=ui, interactive=interactive,
+    haptic.warm_up(ui, p, gains.modes[0])  # no compilation, no long collection once forces are on
+    display = _start_display(opts, p, hardware or backend == "mouse", ui)
+    device = haptic.open_device(backend, loaded, pid, display, ui=ui, interactive=interactive,
                                   no_watchdog=opts.no_watchdog)
     _check_stop(stop, "before the first trial")
     streams = None
@@ -237,10 +237,10 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
             if new_file is not None:
                 storage.create_participant_file(path, participant=pid, loaded_protocol=loaded, schedule_trials=planned,
                                                 schedule_meta=new_file, simulated=simulated,
-                                                device=hardware.provenance(backend, info))
+                                                device=haptic.provenance(backend, info))
                 ui.experimenter(f"new session {pid}: {path}")
             else:
-                hardware.check_same_unit(path, info, force=opts.force, ui=ui)
+                haptic.check_same_unit(path, info, force=opts.force, ui=ui)
             ui.experimenter(f"device: {info.model} ({info.backend}), force limit {p.safety.max_force_N:g} N, "
                             f"{'real time' if realtime else 'as fast as possible'}")
             last_done: Optional[int] = None
@@ -265,16 +265,16 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                                                                          target=target, trial_seed=nxt.seed)
                 # every backend is briefed (the Omega.6 checks its status: forces turned off by the device come back
                 # on after a watchdog cause, after the force button or the velocity threshold if the experimenter says)
-                hardware.prepare_device(ui, device, TrialContext(operator=op, target=target.position, n_samples=n,
+                haptic.prepare_device(ui, device, TrialContext(operator=op, target=target.position, n_samples=n,
                                                                  chunk=chunk_length(p)), interactive=interactive)
                 ui.experimenter(f"trial {nxt.index}/{len(planned)}: {'mode hidden' if ui.blind else 'mode ' + nxt.mode} (seed {nxt.seed})")
                 ui.participant(f"\nTrial {nxt.index} of {len(planned)}. Keep the cursor on the target as closely as you "
                                "can, moving naturally. It lasts "
                                f"{p.trial.duration_s:g} seconds.")
-                hardware.go_to_start(ui, display, device, target.position[0], p.start, stop, trial_index=nxt.index)
+                haptic.go_to_start(ui, display, device, target.position[0], p.start, stop, trial_index=nxt.index)
                 cd_s = p.trial.countdown_s if realtime or interactive else 0.0
                 streams.marker("countdown", trial=nxt.index, seconds=cd_s)
-                hardware.live_countdown(ui, display, device, cd_s, stop, target.position[0])
+                haptic.live_countdown(ui, display, device, cd_s, stop, target.position[0])
                 _check_stop(stop, f"before trial {nxt.index} (nothing of it was recorded)")
                 if display is not None:
                     display.show_tracking()
@@ -297,7 +297,7 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                     streams.finish_trial(rec)
                     rec.attrs["device_backend"] = backend
                     rec.attrs["device_serial"] = info.serial or ""
-                    rec.attrs.update(hardware.idle_attrs(device))
+                    rec.attrs.update(haptic.idle_attrs(device))
                     rec.attrs["simulated"] = simulated
                     rec.attrs["released_stylus_grows"] = bool(mg.release.grows)  # the worst case of `gains`
                     rec.attrs["allow_active_modes"] = bool(p.safety.allow_active_modes)

@@ -25,7 +25,7 @@ from softnash_study.devices.omega import Omega6Device, watchdog_ticks
 from softnash_study.errors import DeviceError, InputError
 
 DT = 0.001  # the fake's default clock step and trajectory step
-AMP, FREQ = 0.02, 0.5  # the fake's default trajectory
+AMP, FREQ = 0.005, 0.5  # the fake's default trajectory
 
 
 def fake_position(k: int) -> np.ndarray:
@@ -163,7 +163,8 @@ def test_open_by_index_passes_that_id_everywhere(fake_dhd, monkeypatch):
     assert logged(fake_dhd) == expected
 
 
-def test_prepare_trial_checks_the_status_and_reenables_after_a_watchdog_force_off(fake_dhd):
+def test_prepare_trial_checks_the_status_and_reenables_after_a_watchdog_force_off(fake_dhd, monkeypatch):
+    monkeypatch.setenv("FAKE_DHD_WATCHDOG_SLACK_MS", "0")  # the documented 20 ms exactly
     with bare(max_force_N=10.0) as dev:
         n = len(fake_dhd.calls())
         dev.prepare_trial(None)

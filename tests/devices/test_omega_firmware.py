@@ -213,7 +213,7 @@ def test_provenance_and_orientation(fake_dhd, monkeypatch):
     assert (extra["firmware_version"], extra["com_mode"], extra["handedness"]) == ("3.4", "sync", "left")
     assert extra["effector_mass_kg"] == pytest.approx(0.19) and extra["watchdog_ms"] == 20.0
     assert dev.has_orientation and button == 1
-    np.testing.assert_allclose(o, 0.1 * p / 0.02, rtol=1e-12)  # the fake's documented orientation
+    np.testing.assert_allclose(o, 0.1 * p / 0.005, rtol=1e-12)  # the fake's documented orientation (A = 5 mm)
 
 
 def test_guiding_spring_is_bounded(fake_dhd):

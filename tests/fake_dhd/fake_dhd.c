@@ -80,7 +80,8 @@
  *   FAKE_DHD_FAIL_AT=n          ... at its n-th call since the open (1-based; 0 = never)
  *   FAKE_DHD_FAIL_MSG=text      the error string then returned by dhdErrorGetLastStr
  *   FAKE_DHD_FAIL_STICKY=1      after the failure every call fails (a disconnect)
- *   FAKE_DHD_AMPLITUDE=m, FAKE_DHD_FREQ=Hz, FAKE_DHD_DT=s   trajectory (0.02, 0.5, 0.001)
+ *   FAKE_DHD_AMPLITUDE=m, FAKE_DHD_FREQ=Hz, FAKE_DHD_DT=s   trajectory (0.005, 0.5, 0.001: the handle
+ *                               within sqrt(1.5) A = 6 mm of the origin, inside a 10 mm go-to-start)
  *
  * Trajectory: the k-th position read (dhdGetPosition or
  * dhdGetPositionAndOrientationRad) since the open (k = 0, 1, ...) returns
@@ -223,7 +224,7 @@ static void configure(void) {
   S.fail_at = env_long("FAKE_DHD_FAIL_AT", 0);
   snprintf(S.fail_msg, sizeof S.fail_msg, "%s", env_str("FAKE_DHD_FAIL_MSG", "communication error (fake USB disconnect)"));
   S.sticky = (int)env_long("FAKE_DHD_FAIL_STICKY", 0);
-  S.amplitude = env_double("FAKE_DHD_AMPLITUDE", 0.02);
+  S.amplitude = env_double("FAKE_DHD_AMPLITUDE", 0.005);
   S.freq = env_double("FAKE_DHD_FREQ", 0.5);
   S.dt = env_double("FAKE_DHD_DT", 0.001);
   snprintf(S.log_path, sizeof S.log_path, "%s", env_str("FAKE_DHD_LOG", ""));

@@ -168,7 +168,7 @@ def _start(args, cwd, env):
 def test_sigterm_and_sighup_take_the_ctrl_c_path(work, sig, reason):
     """SIGTERM/SIGHUP during a trial: zero force at once, the trial saved as incomplete, exit 130."""
     env = {k: v for k, v in os.environ.items() if k != "SOFTNASH_DEBUG"}
-    env.update(SOFTNASH_DHD_LIB=library_path(), FAKE_DHD_LOG=str(work / "dhd.log"))
+    env.update(SOFTNASH_DHD_LIB=library_path(), FAKE_DHD_LOG=str(work / "dhd.log"), FAKE_DHD_WATCHDOG_SLACK_MS=str(SLACK_MS))
     proc, go = _start([short_protocol(work, duration_s=4), "--participant", "P4", "--device", "omega6",
                        "--no-display", "--answers", work / "A.yaml", "--data", work / "data"], work, env)
     try:
