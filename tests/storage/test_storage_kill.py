@@ -30,7 +30,7 @@ T0 = "2025-03-04T10:00:00+00:00"
 N_TRIALS = 12
 N_SAMPLES = 200
 MIN_KILLS = 20
-MIN_INSIDE = 3  # kills that left a stale <file>.tmp: the child died between copy and rename
+MIN_INSIDE = 3  # kills that left a commit's journal (or a creation's <file>.tmp): the child died inside a commit
 SEED = 20250304
 
 
@@ -217,7 +217,7 @@ def test_sigkill_at_random_moments_loses_no_commit(tmp_path):
             # mostly timed from the file's creation, so the kills land in commits however slow the machine is
             lines, killed = run_child(path, delay, after="ready" if rng.random() < 0.2 else "created")
             kills += killed
-            mid_commit += killed and storage.tmp_path(path).exists()
+            mid_commit += killed and (storage.journal_path(path).exists() or storage.tmp_path(path).exists())
             printed += lines
             check_intact(path, printed)
             if "done" in lines:
@@ -230,9 +230,9 @@ def test_sigkill_at_random_moments_loses_no_commit(tmp_path):
         assert [t.trial_index for t in data.trials] == list(range(1, N_TRIALS + 1))
         assert all(t.complete and t.questionnaires["soas"] == expected_q(t.trial_index) for t in data.trials)
         assert sorted(a.trial_index for a in data.aborted) == [i for i in range(1, N_TRIALS + 1) if i % 3 == 0]
-        assert not storage.tmp_path(path).exists()
+        assert not storage.tmp_path(path).exists() and not storage.journal_path(path).exists()
     assert kills >= MIN_KILLS and mid_commit >= MIN_INSIDE, (kills, mid_commit)
-    print(f"{kills} kills ({mid_commit} inside a commit, leaving a stale .tmp) over {participant} participant files in {time.monotonic() - t_start:.1f} s")
+    print(f"{kills} kills ({mid_commit} inside a commit, leaving its journal) over {participant} participant files in {time.monotonic() - t_start:.1f} s")
 
 
 if __name__ == "__main__" and len(sys.argv) == 4 and sys.argv[1] == "child":
