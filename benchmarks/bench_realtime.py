@@ -121,7 +121,9 @@ def fake_sdk() -> str:
 def omega_trial(p, mode, n: int, seed: int):
     """One trial on Omega6Device (fake SDK), the idle service running 1 s before and 0.5 s after it."""
     from softnash_study.devices.omega import Omega6Device
+    from softnash_study.servo.pacer import freeze_heap
 
+    freeze_heap()  # as a session does before the device opens (session/haptic.py warm_up)
     g = compute_gains(p).mode(mode)
     target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt, seed=seed)
     with Omega6Device(max_force_N=p.safety.max_force_N, watchdog_ms=20, watchdog_required=True) as dev:
@@ -197,6 +199,8 @@ def main() -> None:
     print("pooled over the rounds:")
     for kind, parts in POOLED.items():
         d = np.concatenate(parts) * 1e6
+        if d.size == 0:
+            continue
         print(f"  {kind:34s} p50 {np.percentile(d, 50):7.1f} us  p99 {np.percentile(d, 99):7.1f} us  "
               f"max {d.max():8.0f} us  >2 ms {100 * np.mean(d > 2000):6.3f}%  (n={d.size})")
 
