@@ -32,6 +32,7 @@ from softnash_study.config.protocol_base import Range, _Model, _ordered_range
 from softnash_study.config.tuning import Tuning
 from softnash_study.config.device import Device, Omega6Device, SimDevice  # noqa: F401  (re-exported)
 from softnash_study.config.start import GoToStart
+from softnash_study.config.contrasts import Analysis, check_against_modes
 from softnash_study.config.yamlio import format_validation_error, parse_yaml, read_text_file
 from softnash_study.errors import ProtocolError
 
@@ -382,6 +383,7 @@ class Protocol(_Model):
     lsl: Optional[Lsl] = Field(None, description="Lab Streaming Layer outlets and recorded streams (docs/lsl.md).")
     tuning: Optional[Tuning] = Field(None, description="Online tuning of tau per participant (docs/tuning.md); absent: fixed modes only.")
     start: Optional[GoToStart] = None  # null: GoToStart() (radius 10 mm, a 1 N guiding spring)
+    analysis: Optional[Analysis] = Field(None, description="Planned contrasts (softnash power, docs/power.md).")
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "Protocol":
@@ -400,6 +402,7 @@ class Protocol(_Model):
                 raise ValueError(f"questionnaires[{j}].name: must be unique (also questionnaires[{q.index(name)}].name)")
         if self.tuning is not None:
             self.tuning.check_against(mode_names=names, questionnaires=q)
+        check_against_modes(self.analysis, self.modes)
         return self
 
     def mode(self, name: str) -> Mode:

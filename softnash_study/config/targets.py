@@ -129,21 +129,27 @@ def generate_target(*, target: Target, workspace: Workspace, n_samples: int, dt:
 
 @njit(cache=True, nogil=True)
 def hermite_kernel(y, dy, factor, h, n, out_y, out_dy):
-    """Cubic Hermite upsampling (see hermite_upsample) into ``out_y``, ``out_dy`` (n, 3)."""
-    for k in range(n):
-        i = k // factor
-        s = (k - i * factor) / factor
+    """Cubic Hermite upsampling (see hermite_upsample) into ``out_y``, ``out_dy`` (n, 3).
+
+    The basis weights depend only on the offset ``r = k mod factor`` (``s = r / factor``), so
+    they are computed once per offset.
+    """
+    w = np.empty((factor, 8))
+    for r in range(factor):
+        s = r / factor
         s2 = s * s
         s3 = s2 * s
-        h00 = 2 * s3 - 3 * s2 + 1
-        h10 = h * (s3 - 2 * s2 + s)
-        h01 = -2 * s3 + 3 * s2
-        h11 = h * (s3 - s2)
-        d00 = (6 * s2 - 6 * s) / h
-        d10 = 3 * s2 - 4 * s + 1
-        d01 = (-6 * s2 + 6 * s) / h
-        d11 = 3 * s2 - 2 * s
+        w[r, 0] = 2 * s3 - 3 * s2 + 1
+        w[r, 1] = h * (s3 - 2 * s2 + s)
+        w[r, 2] = -2 * s3 + 3 * s2
+        w[r, 3] = h * (s3 - s2)
+        w[r, 4] = (6 * s2 - 6 * s) / h
+        w[r, 5] = 3 * s2 - 4 * s + 1
+        w[r, 6] = (-6 * s2 + 6 * s) / h
+        w[r, 7] = 3 * s2 - 2 * s
+    for k in range(n):
+        i = k // factor
+        r = k - i * factor
         for j in range(y.shape[1]):
-            out_y[k, j] = h00 * y[i, j] + h10 * dy[i, j] + h01 * y[i + 1, j] + h11 * dy[i + 1, j]
-            out_dy[k, j] = d00 * y[i, j] + d10 * dy[i, j] + d01 * y[i + 1, j] + d11 * dy[i + 1, j]
-
+            out_y[k, j] = w[r, 0] * y[i, j] + w[r, 1] * dy[i, j] + w[r, 2] * y[i + 1, j] + w[r, 3] * dy[i + 1, j]
+            out_dy[k, j] = w[r, 4] * y[i, j] + w[r, 5] * dy[i, j] + w[r, 6] * y[i + 1, j] + w[r, 7] * dy[i + 1, j]

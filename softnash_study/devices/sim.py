@@ -55,6 +55,9 @@ class SimWorld:
         :func:`chunk_length` of the protocol.
     dtype
         dtype of the recorded history (float32 for large simulated studies).
+    history_rows
+        Rows of the history arrays (default: the whole trial).  Fewer rows only for a caller
+        that keeps a sliding window itself (:mod:`softnash_study.simulator.fastpath`).
 
     Notes
     -----
@@ -69,7 +72,7 @@ class SimWorld:
     """
 
     def __init__(self, *, trials: Sequence[OperatorTrial], target: np.ndarray, sensor: SimSettings, n_samples: int,
-                 chunk: int, dtype=np.float64):
+                 chunk: int, dtype=np.float64, history_rows: Optional[int] = None):
         B = len(trials)
         target = np.asarray(target)
         if target.shape[:2] != (B, int(n_samples)):
@@ -93,9 +96,12 @@ class SimWorld:
         self.x0_position = np.ascontiguousarray(np.array(start, dtype=float).reshape(B, 3))
         self._m = np.zeros((B, 6))  # the measurement (float64, contiguous)
         self.F_vol = np.zeros((B, 3))  # at the end of the last chunk
-        # recorded (measured) state [p, p'] (N, B, 6): the participant perceives it with a delay
-        self.state = np.zeros((self.n, B, 6), dtype=dtype)
-        self.human_force_hist = np.zeros((self.n, B, 3), dtype=dtype)
+        # recorded (measured) state [p, p'] (N, B, 6): the participant perceives it with a delay.
+        # ``history_rows`` < N: a caller that runs its own loop over a sliding window of the history
+        # (the metrics-only fast path); measure() and advance() need the whole trial's rows
+        rows = self.n if history_rows is None else int(history_rows)
+        self.state = np.zeros((rows, B, 6), dtype=dtype)
+        self.human_force_hist = np.zeros((rows, B, 3), dtype=dtype)
         # open-loop signals: coarse (B, N_c, 3) and interpolated a chunk at a time; the envelope per sample
         self.factor = trials[0].factor
         if any(t.factor != self.factor for t in trials):
@@ -147,7 +153,7 @@ class SimWorld:
         self._chunk_start = k
         participant_chunk_kernel(k, L, self.state, self.D, self.x0_position, self.pred, self.K_h, self.drive_c,
                                  self.xi_c, self.offset_c, self.factor, self.noise_ratio, self.lag_a,
-                                 self.F_vol, self.env, self.k_co, self.target, self.F_ol, self.human_force_hist)
+                                 self.F_vol, self.env, self.k_co, self.target, self.F_ol, self.human_force_hist, 0)
         if self._noisy:
             for b, rng in enumerate(self._rngs):
                 self._noise[:L, b] = rng.standard_normal((L, 6)) * self._noise_scale

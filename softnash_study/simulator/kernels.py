@@ -107,7 +107,7 @@ def run_steps(k0, k1, c_chunk, c_start, F_ol, w_start, noise, noisy, q, xu, m, s
 
 @njit(cache=True, nogil=True)
 def participant_chunk_kernel(k, L, state, D, x0, pred, K_h, drive_c, xi_c, offset_c, factor, noise_ratio, lag_a,
-                             F_vol, env, k_co, target, F_ol, hist):
+                             F_vol, env, k_co, target, F_ol, hist, base):
     """The simulated participant's open-loop force for steps ``k .. k+L-1`` (see devices/sim.py).
 
     Per trial ``b`` and step ``t``, from the history ``D_b`` steps back (the start state before it)::
@@ -119,7 +119,9 @@ def participant_chunk_kernel(k, L, state, D, x0, pred, K_h, drive_c, xi_c, offse
 
     ``drive``, ``xi`` and ``d`` are coarse (``factor`` servo samples per sample; ``drive`` and
     ``d`` interpolated linearly, ``xi`` held).  ``F_ol`` (L, B, 3) and ``hist[k:k+L]`` receive the
-    result; ``F_vol`` (B, 3) carries the lag's state from chunk to chunk.
+    result; ``F_vol`` (B, 3) carries the lag's state from chunk to chunk.  Row ``r`` of ``state``
+    and ``hist`` holds step ``base + r`` (``base = 0``: the whole trial's history; the metrics-only
+    fast path keeps a sliding window of the last steps).
     """
     n_c = drive_c.shape[1]
     M = factor
@@ -136,8 +138,8 @@ def participant_chunk_kernel(k, L, state, D, x0, pred, K_h, drive_c, xi_c, offse
                     vv[i] = 0.0
             else:
                 for i in range(3):
-                    vv[i] = state[idx, b, 3 + i]
-                    ph[i] = state[idx, b, i] + pred[b] * vv[i]
+                    vv[i] = state[idx - base, b, 3 + i]
+                    ph[i] = state[idx - base, b, i] + pred[b] * vv[i]
             f = idx if idx > 0 else 0
             i0 = f // M
             fr = (f - i0 * M) / M
@@ -160,4 +162,4 @@ def participant_chunk_kernel(k, L, state, D, x0, pred, K_h, drive_c, xi_c, offse
                     aim = target[b, kk, i] + offset_c[b, g0, i] * (1.0 - fr_g) + offset_c[b, g1, i] * fr_g
                     ol += e * k_co[b] * aim
                 F_ol[l, b, i] = ol
-                hist[kk, b, i] = ol
+                hist[kk - base, b, i] = ol

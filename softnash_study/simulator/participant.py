@@ -110,30 +110,41 @@ def draw_deviations(*, rng: np.random.Generator, duration_s: float, rate_per_min
     return out
 
 
+def _deviation_window(dev: Deviation, t: np.ndarray) -> tuple[slice, np.ndarray, np.ndarray]:
+    """The samples of ascending ``t`` inside ``dev`` (``t0 <= t <= t1``), its envelope and the envelope's derivative."""
+    ramp = min(DEVIATION_RAMP_S, dev.duration_s / 2)
+    t0, t1 = dev.onset_s, dev.onset_s + dev.duration_s
+    w = slice(int(np.searchsorted(t, t0, "left")), int(np.searchsorted(t, t1, "right")))
+    tt = t[w]
+    up = np.clip((tt - t0) / ramp, 0, 1)
+    down = np.clip((t1 - tt) / ramp, 0, 1)
+    e = np.minimum(0.5 * (1 - np.cos(np.pi * up)), 0.5 * (1 - np.cos(np.pi * down)))
+    de = np.where(up < 1, 0.5 * np.pi / ramp * np.sin(np.pi * up), 0.0) - np.where(
+        down < 1, 0.5 * np.pi / ramp * np.sin(np.pi * down), 0.0)
+    return w, e, de
+
+
 def deviation_signals(deviations: list[Deviation], t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Offset ``d(t)`` (N, 3), its derivative, and the envelope ``e(t)`` in [0, 1] (N,)."""
+    """Offset ``d(t)`` (N, 3), its derivative, and the envelope ``e(t)`` in [0, 1] (N,), at ascending times ``t``."""
     env = np.zeros_like(t)
-    denv = np.zeros_like(t)
     d = np.zeros((t.shape[0], 3))
     dd = np.zeros((t.shape[0], 3))
     for dev in deviations:
-        ramp = min(DEVIATION_RAMP_S, dev.duration_s / 2)
-        t0, t1 = dev.onset_s, dev.onset_s + dev.duration_s
-        m = (t >= t0) & (t <= t1)
-        if not m.any():
-            continue
-        tt = t[m]
-        up = np.clip((tt - t0) / ramp, 0, 1)
-        down = np.clip((t1 - tt) / ramp, 0, 1)
-        e = np.minimum(0.5 * (1 - np.cos(np.pi * up)), 0.5 * (1 - np.cos(np.pi * down)))
-        de = np.where(up < 1, 0.5 * np.pi / ramp * np.sin(np.pi * up), 0.0) - np.where(
-            down < 1, 0.5 * np.pi / ramp * np.sin(np.pi * down), 0.0)
-        env[m] = e
-        denv[m] = de
+        w, e, de = _deviation_window(dev, t)
+        env[w] = e
         off = np.asarray(dev.offset_m)
-        d[m] = e[:, None] * off
-        dd[m] = de[:, None] * off
+        d[w] = e[:, None] * off
+        dd[w] = de[:, None] * off
     return d, dd, env
+
+
+def deviation_envelope(deviations: list[Deviation], t: np.ndarray) -> np.ndarray:
+    """The envelope ``e(t)`` of :func:`deviation_signals` alone (N,), touching only the deviations' samples."""
+    env = np.zeros_like(t)
+    for dev in deviations:
+        w, e, _ = _deviation_window(dev, t)
+        env[w] = e
+    return env
 
 
 @dataclass
@@ -195,7 +206,6 @@ def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mod
     pop = protocol.population
     devs = draw_deviations(rng=rng, duration_s=n * dt, rate_per_min=params.deviation_rate_per_min,
                            duration_range=pop.deviation_duration_s, amplitude_range=pop.deviation_amplitude_m)
-    d, dd, env = deviation_signals(devs, t)
     A, B, b_tot = plant if plant is not None else true_plant(protocol, params)
     if K_h is None:
         Q_h, R_h = human_weights(protocol.controller, params.effort_scale)
@@ -208,8 +218,9 @@ def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mod
     hc = M * dt
     n_c = -(-n // M) + 1
     idx_c = np.minimum(np.arange(n_c) * M, n - 1)
-    gd_c = target.velocity[idx_c] + dd[idx_c]
-    d_c = d[idx_c]
+    d_c, dd_c, _ = deviation_signals(devs, t[idx_c])  # the offset is needed at the coarse samples only
+    env = deviation_envelope(devs, t)
+    gd_c = target.velocity[idx_c] + dd_c
     # bandwidth-limited estimate of the aim velocity
     af = np.exp(-2 * np.pi * params.anticipation_bandwidth_hz * hc)
     gd_f = _lowpass(gd_c, af)

@@ -1,0 +1,123 @@
+"""Benchmark: the metrics-only fast path of ``softnash power`` beside the file-writing ``simulate`` (issue 15).
+
+The paper's study, 12 participants x 8 modes x 60 s at 1 kHz = 5.76 M servo steps.  Measured in one
+run, on the same machine state:
+
+1. baseline: ``simulate_study`` (what ``softnash simulate`` runs: samples and HDF5 files), 2 workers;
+2. the fast path for the same study size, its participants split over 2 worker processes (forked and
+   warmed up before the clock starts, as dask workers are), target <= 0.58 s (>= 10,000x real time);
+3. throughput of whole power-analysis tasks (simulation + the planned tests), 2 processes;
+4. the planned tests of one study alone (closed forms).
+
+The machine may be shared: the load average before and after is printed; compare the rows with each
+other, not with figures from another run.
+
+    python benchmarks/bench_power.py [--participants 12] [--studies 6] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as in dask workers: no BLAS threads fighting for 2 cores
+
+from softnash_study.analysis.planned import planned_contrasts, study_tests  # noqa: E402
+from softnash_study.config.protocol import load_protocol  # noqa: E402
+from softnash_study.config.schedule import make_schedule  # noqa: E402
+from softnash_study.simulator.batch import TrialSpec, participant_seed  # noqa: E402
+from softnash_study.simulator.fastpath import simulate_metrics  # noqa: E402
+from softnash_study.simulator.power import _gains, run_chunk, simulate_study_metrics  # noqa: E402
+from softnash_study.simulator.study import simulate_study  # noqa: E402
+
+_LP = None
+
+
+def _init(path: str) -> None:
+    global _LP
+    _LP = load_protocol(path)
+    simulate_study_metrics(_LP, 2, 1)  # load the kernels, compute the gains (a warm worker)
+
+
+def _rows(args) -> float:
+    """Simulate the given participants of a study (metrics only); returns the CPU time used."""
+    n, seed, ids = args
+    t0 = time.process_time()
+    p = _LP.protocol
+    sched = make_schedule(_LP, participants=n, seed=seed)
+    for row in sched.participants:
+        if row.id in ids:
+            specs = [TrialSpec(row.id, participant_seed(seed, row.id), i + 1, t.mode, int(t.seed))
+                     for i, t in enumerate(row.trials)]
+            simulate_metrics(p, specs, gains=_gains(_LP), batch=len(specs))
+    return time.process_time() - t0
+
+
+def _chunk(args) -> int:
+    n, seed, a, b = args
+    return len(run_chunk(_LP, n, seed, a, b))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--protocol", default=str(ROOT / "protocols/softnash-omega6.yaml"))
+    ap.add_argument("--participants", type=int, default=12)
+    ap.add_argument("--studies", type=int, default=6, help="studies for the throughput row")
+    ap.add_argument("--repeats", type=int, default=3, help="repeats of the fast-path study (best and median)")
+    args = ap.parse_args()
+    lp = load_protocol(args.protocol)
+    p = lp.protocol
+    n = args.participants
+    sim_s = n * len(p.modes) * p.trial.duration_s
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} (1 min) before")
+    print(f"study: {n} participants x {len(p.modes)} modes x {p.trial.duration_s:g} s = "
+          f"{n * len(p.modes) * p.trial.n_samples / 1e6:.2f} M servo steps ({sim_s:.0f} s simulated)")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        simulate_study(lp, participants=n, data_dir=Path(tmp), workers=2)
+        base = time.perf_counter() - t0
+    print(f"  simulate with files (baseline, 2 workers): {base:.2f} s wall, {sim_s / base:,.0f}x real time")
+
+    ctx = mp.get_context("fork")
+    with ctx.Pool(2, initializer=_init, initargs=(args.protocol,)) as pool:
+        pool.map(time.sleep, [0.2, 0.2])  # both workers up and warm
+        ids = [f"P{i + 1:02d}" for i in range(n)]
+        halves = [ids[0::2], ids[1::2]]
+        walls, cpus = [], []
+        for r in range(args.repeats):
+            t0 = time.perf_counter()
+            cpu = pool.map(_rows, [(n, 1000 + r, h) for h in halves])
+            walls.append(time.perf_counter() - t0)
+            cpus.append(sum(cpu))
+        best, med = min(walls), sorted(walls)[len(walls) // 2]
+        print(f"  fast path, metrics only (2 workers): best {best:.2f} s, median {med:.2f} s wall "
+              f"({sim_s / best:,.0f}x / {sim_s / med:,.0f}x real time; target <= 0.58 s, 10,000x); "
+              f"CPU {min(cpus):.2f} s per study; {base / med:.1f}x faster than the baseline")
+        chunks = [(n, 77, i, i + 1) for i in range(args.studies)]
+        t0 = time.perf_counter()
+        pool.map(_chunk, chunks, chunksize=1)
+        thr = time.perf_counter() - t0
+        print(f"  power tasks (simulation + planned tests), 2 workers: {args.studies} studies in {thr:.2f} s = "
+              f"{thr / args.studies:.2f} s per study")
+    trials = simulate_study_metrics(lp, n, 5)
+    cs = planned_contrasts(p)
+    t0 = time.perf_counter()
+    reps = 20
+    for _ in range(reps):
+        study_tests(trials, modes=p.mode_names, contrasts=cs)
+    print(f"  planned tests of one study ({len(cs)} contrasts, closed forms): {(time.perf_counter() - t0) / reps * 1e3:.1f} ms")
+    est = 4 * 500 * (8 + 12 + 16 + 24) / 4 / n * (thr / args.studies)
+    print(f"  a 4 x 500 analysis at n = 8, 12, 16, 24 would take about {est / 60:.0f} min at this rate")
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,238 @@
+"""Metrics-only simulated trials: the study simulator's loop without per-sample records.
+
+Each trial runs in one compiled call (:func:`metrics_kernel`) that calls the very same
+numba functions as :func:`softnash_study.simulator.batch.simulate_batch` does through
+``run_steps`` (sensor, servo step with its safety layer, plant, participant chunk,
+servo target term), in the same order and in float64, and keeps only the per-trial sums
+of the paper's metrics (see :mod:`softnash_study.analysis.metrics`)::
+
+    S_e = sum_k ||p_k - q_k||^2        RMS       = sqrt(S_e / N_used)        [m]
+    S_c = sum_k max(0, -F_k . p'_k)    E_conflict = S_c dt                    [J]
+    S_a = sum_k ||F_k||                E_assist   = S_a dt                    [N s]
+                                       NFI        = E_conflict / E_assist
+
+(``F`` the force sent, after clip and fade; ``p``, ``p'`` the recorded sensor reading;
+samples with a non-finite value are left out as :func:`~softnash_study.analysis.metrics.trial_metrics`
+does; a fault ends the trial after its sample, as the recorded trial ends there).
+BalancedScore is normalised over a set of trials, from these per-trial RMS and conflict
+values (:func:`softnash_study.analysis.metrics.balanced_scores`).
+
+The sensor noise is drawn inside the loop from the trial's own generator, row by row:
+the same stream, value for value, as ``SimWorld`` draws a chunk at a time.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+from numba import njit
+
+from softnash_study.control.modes import StudyGains, compute_gains
+from softnash_study.devices.sim import SimWorld, chunk_length
+from softnash_study.errors import InputError
+from softnash_study.servo.kernel import servo_kernel, target_term_kernel
+from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
+from softnash_study.simulator.participant import draw_participant, human_gains, true_plant
+from softnash_study.servo.step import ServoStep
+from softnash_study.simulator.batch import TrialSpec, trial_inputs
+
+#: servo target-term chunk of the study simulator (ServoStep's default for a batch)
+SERVO_CHUNK = 256
+#: history rows beyond the participant's longest look-back and one chunk (a slide every ~this many steps)
+WINDOW_SLACK = 2048
+
+
+@njit(cache=True, nogil=True)
+def metrics_kernel(n, gens, noisy, noise_scale, q_step, xu, m, state, hist, F_ol, L, D, x0, pred, K_h, drive_c, xi_c,
+                   offset_c, factor, noise_ratio, lag_a, F_vol, env, k_co, target, target_velocity, G_e, c, c_len,
+                   G_s, fade, max_force, max_f2, max_v2, k_uh, F, fc, uh, step_flags, fault, K_co, AB, noise, out):
+    """Run a batch of ``B`` trials for ``n`` steps; ``out`` (B, 5) gets ``S_e, S_c, S_a, N_used, N_kept`` per trial.
+
+    Per step ``k`` exactly what ``SimWorld`` + ``ServoStep`` + ``run_steps`` do: the participant
+    chunk every ``L`` steps, the target term every ``c_len`` steps, the noise row
+    ``n_k = N(0, 1) * scale`` of each trial (6 draws from its own generator), ``measure``,
+    ``servo``, the sums, ``advance``.  A trial's sums stop after its first fault (its
+    recorded samples end there).
+
+    ``state`` and ``hist`` are a sliding window of ``W`` rows, row ``r`` = step ``base + r``: the
+    participant looks back at most ``max D`` steps, so when the next chunk would not fit, the last
+    ``max D`` rows move to the front (``W >= max D + L``).
+    """
+    B = xu.shape[0]
+    W = state.shape[0]
+    d_max = 0
+    for b in range(B):
+        d_max = max(d_max, D[b])
+    base = 0
+    w_start = -L
+    c_start = -c_len
+    for b in range(B):
+        for j in range(5):
+            out[b, j] = 0.0
+    live = np.ones(B, dtype=np.bool_)
+    for k in range(n):
+        if k - w_start >= L:
+            n_l = min(L, n - k)
+            if k + n_l - base > W:  # slide the window: keep the steps k - max D .. k - 1
+                keep = k - d_max
+                for r in range(d_max):
+                    for b in range(B):
+                        for i in range(6):
+                            state[r, b, i] = state[keep - base + r, b, i]
+                base = keep
+            participant_chunk_kernel(k, n_l, state, D, x0, pred, K_h, drive_c, xi_c, offset_c, factor,
+                                     noise_ratio, lag_a, F_vol, env, k_co, target, F_ol, hist, base)
+            w_start = k
+        if k - c_start >= c_len:
+            target_term_kernel(G_e, target, target_velocity, k, min(c_len, n - k), c)
+            c_start = k
+        if noisy:
+            for b in range(B):
+                g = gens[b]
+                for i in range(6):
+                    noise[b, i] = g.standard_normal() * noise_scale[i]
+        measure_kernel(xu, noise, noisy, q_step, m, state[k - base])
+        servo_kernel(m, G_s, c[k - c_start], fade[k], max_force, max_f2, max_v2, k_uh, False, F, fc, uh, step_flags,
+                     fault)
+        deviating = False
+        for b in range(B):
+            if env[b, k] != 0.0:
+                deviating = True
+            if not live[b]:
+                continue
+            e2 = 0.0
+            fv = 0.0
+            f2 = 0.0
+            ok = True
+            for i in range(3):
+                p = m[b, i]
+                v = m[b, 3 + i]
+                if not (math.isfinite(p) and math.isfinite(v)):
+                    ok = False
+                d = p - target[b, k, i]
+                e2 += d * d
+                fv += F[b, i] * v
+                f2 += F[b, i] * F[b, i]
+            if ok:
+                out[b, 0] += e2
+                if fv < 0.0:
+                    out[b, 1] -= fv
+                out[b, 2] += math.sqrt(f2)
+                out[b, 3] += 1.0
+            out[b, 4] += 1.0
+            if fault[b]:
+                live[b] = False
+        advance_kernel(F, F_ol[k - w_start], env, k, deviating, K_co, AB, xu, hist[k - base])
+
+
+@dataclass(frozen=True)
+class TrialSums:
+    """The metrics of one simulated trial (see the module docstring)."""
+
+    rms_mm: float
+    conflict_J: float
+    assist_Ns: float
+    nfi: float
+    complete: bool
+    n_used: int
+
+
+def simulate_metrics(protocol, specs: Sequence[TrialSpec], *, gains: Optional[StudyGains] = None,
+                     n_samples: Optional[int] = None, batch: int = 8) -> list[TrialSums]:
+    """The metrics of each trial of ``specs``, as :func:`simulate_batch` (float64) would record them."""
+    gains = gains or compute_gains(protocol)
+    n = int(n_samples or protocol.trial.n_samples)
+    chunk = chunk_length(protocol)
+    params_cache: dict = {}
+    khs: dict = {}
+    out: list[TrialSums] = []
+    for i in range(0, len(specs), batch):
+        out += _run_batch(protocol, specs[i:i + batch], gains, n, chunk, params_cache, khs)
+    return out
+
+
+class _Scratch:
+    """Work arrays of a batch, reused from batch to batch (no fresh pages per trial)."""
+
+    def __init__(self, B: int, n: int):
+        self.key = (B, n)
+        self.Q = np.zeros((B, n, 3))
+        self.QD = np.zeros((B, n, 3))
+        self.noise = np.zeros((B, 6))
+        self.sums = np.zeros((B, 5))
+
+
+_SCRATCH: dict = {}
+
+
+def _scratch(B: int, n: int) -> _Scratch:
+    sc = _SCRATCH.get("last")
+    if sc is None or sc.key != (B, n):
+        sc = _SCRATCH["last"] = _Scratch(B, n)
+    return sc
+
+
+def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[TrialSums]:
+    sensor = protocol.device.sim
+    noise_scale = np.array([sensor.position_noise_m] * 3 + [sensor.velocity_noise_m_s] * 3)
+    noisy = bool(sensor.position_noise_m > 0 or sensor.velocity_noise_m_s > 0)
+    B = len(specs)
+    sc = _scratch(B, n)
+    ops, G, k_uh = [], [], []
+    for b, s in enumerate(specs):
+        try:
+            mg = gains.mode(s.mode)
+        except KeyError:
+            raise InputError(f"mode {s.mode!r} is not in the protocol (modes: {', '.join(protocol.mode_names)})") from None
+        if s.participant_seed not in params_cache:
+            prm = draw_participant(protocol.population, s.participant_seed)
+            params_cache[s.participant_seed] = (prm, true_plant(protocol, prm))
+        prm, plant = params_cache[s.participant_seed]
+        key = (s.participant_seed, s.mode)
+        if key not in khs:
+            khs[key] = human_gains(protocol, prm, mg, plant=plant)
+        target, op = trial_inputs(protocol, mg, prm, s.trial_seed, n, plant=plant, K_h=khs[key])
+        ops.append(op)
+        sc.Q[b] = target.position
+        sc.QD[b] = target.velocity
+        G.append(mg.G)
+        k_uh.append(mg.k_uh)
+    # the simulator's world and servo step for these trials: their parameters and state, with a sliding
+    # window of history rows instead of the whole trial's
+    rows = max(op.delay_steps for op in ops) + chunk + WINDOW_SLACK
+    world = SimWorld(trials=ops, target=sc.Q, sensor=sensor, n_samples=n, chunk=chunk, dtype=np.float64,
+                     history_rows=rows)
+    servo = ServoStep(G=np.array(G), k_uh=np.array(k_uh), target=sc.Q, target_velocity=sc.QD,
+                      max_force_N=protocol.safety.max_force_N, max_velocity_m_s=protocol.safety.max_velocity_m_s,
+                      fade=_fade(protocol.trial, n), fade_in_samples=0, fade_out_samples=0,
+                      record_human_command=False, chunk=SERVO_CHUNK)
+    gens = tuple(np.random.default_rng(op.sensor_seed) for op in ops)
+    sums = sc.sums
+    metrics_kernel(n, gens, noisy, noise_scale, sensor.quantization_m, world.xu, world._m, world.state, world.human_force_hist,
+                   world.F_ol, world.chunk, world.D, world.x0_position, world.pred, world.K_h, world.drive_c,
+                   world.xi_c, world.offset_c, world.factor, world.noise_ratio, world.lag_a, world.F_vol, world.env,
+                   world.k_co, sc.Q, sc.QD, servo.G_e, servo._c, servo.chunk, servo.G_s, servo.fade, servo.max_force,
+                   servo.max_f2, servo.max_v2, servo.k_uh_1d, servo.force, servo.force_command, servo.human_command,
+                   servo.flags, servo.fault, world.K_co, world.AB, sc.noise, sums)
+    dt = protocol.trial.dt
+    res = []
+    for b in range(B):
+        used = int(sums[b, 3])
+        conflict = float(sums[b, 1] * dt)
+        assist = float(sums[b, 2] * dt)
+        res.append(TrialSums(rms_mm=float(np.sqrt(sums[b, 0] / used) * 1e3) if used else math.nan,
+                             conflict_J=conflict, assist_Ns=assist, nfi=conflict / assist if assist > 0 else math.nan,
+                             complete=int(sums[b, 4]) == n, n_used=used))
+    return res
+
+
+@functools.lru_cache(maxsize=4)
+def _fade(trial, n: int) -> np.ndarray:
+    """The servo's force envelope (as ServoStep.for_protocol makes it), computed once per trial length."""
+    from softnash_study.servo.step import fade_envelope
+
+    return fade_envelope(n, trial.dt, trial.fade_in_s, trial.fade_out_s)
