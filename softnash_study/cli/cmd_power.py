@@ -54,7 +54,7 @@ def power(
                 prog.reset(task, total=total, completed=done)
                 if done:
                     prog.console.print(f"continuing: {done} of {total} studies already saved in {out}")
-                if done < total:
+                if done < total and sys.stderr.isatty():  # the wait before the first study is done
                     prog.console.print(f"connecting to {scheduler}" if scheduler else
                                        f"starting {workers or 'one per core'} local dask worker(s)")
             else:
