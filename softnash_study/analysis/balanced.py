@@ -5,12 +5,12 @@ and metric would dominate its run time.  When every participant has the same num
 ``r`` of finite trials in every mode, the paper's tests have exact closed forms:
 
 * :func:`mixed_contrasts`: the REML fit of ``y ~ C(mode, Treatment(ref)) + (1 | participant)``;
-* :func:`paired_contrasts`: paired t tests of each mode against the reference on the
-  participants' cell means;
-* :func:`tost_p`: the two one-sided tests (TOST) of equivalence within a margin.
+* :func:`tost_p`: the two one-sided tests (TOST) of equivalence within a margin;
+* :func:`wilson_interval`: the score interval of a power estimate.
 
-The RM-ANOVA on the cell means is :func:`softnash_study.analysis.stats.rm_anova` (already a
-closed form); Holm is :func:`softnash_study.analysis.stats.holm`.
+The RM-ANOVA on the cell means is :func:`softnash_study.analysis.stats.rm_anova` and the paired
+t tests are :func:`softnash_study.analysis.posthoc.paired_tests` (both closed forms already);
+Holm is :func:`softnash_study.analysis.stats.holm`.
 
 Balanced random-intercept model
 -------------------------------
@@ -53,7 +53,7 @@ class Contrasts(NamedTuple):
 
     estimate: np.ndarray  #: d_j = mean_j - mean_ref, in the metric's unit
     se: np.ndarray
-    stat: np.ndarray  #: z (mixed model) or t (paired)
+    stat: np.ndarray  #: z
     p: np.ndarray  #: two-sided
     df: np.ndarray  #: degrees of freedom (inf for a z test)
 
@@ -102,26 +102,6 @@ def mixed_contrasts(y, ref: int = 0) -> BalancedMixed:
         z = d / se
     p = 2.0 * _norm_sf(np.abs(z))
     return BalancedMixed(Contrasts(d, se, z, p, np.full(d.shape, np.inf)), float(s2_u), float(s2_e), bool(boundary))
-
-
-def paired_contrasts(cells, ref: int = 0) -> Contrasts:
-    """Paired t tests of each mode against ``ref`` on the cell means ``cells`` (n, k).
-
-    ``D_i = x_ij - x_i,ref``, ``t = mean(D) / (sd(D) / sqrt(n))`` with ``n - 1`` df (sd with
-    ddof = 1), two-sided ``p``.  NaN where ``sd(D) = 0``.
-    """
-    from scipy import stats as st
-
-    x = np.asarray(cells, dtype=float)
-    n, k = x.shape
-    others = [j for j in range(k) if j != ref]
-    D = x[:, others] - x[:, [ref]]
-    d = D.mean(axis=0)
-    se = D.std(axis=0, ddof=1) / np.sqrt(n)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(se > 0, d / se, np.nan)
-    p = 2.0 * st.t.sf(np.abs(t), n - 1)
-    return Contrasts(d, se, t, p, np.full(d.shape, float(n - 1)))
 
 
 def tost_p(estimate, se, df, margin):

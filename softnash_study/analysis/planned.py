@@ -6,13 +6,13 @@ runs, for the planned contrasts only:
 * the one-way RM-ANOVA over mode on the participants' cell means of each metric
   (:func:`softnash_study.analysis.stats.rm_anova`; ``p`` and the Greenhouse-Geisser ``p_gg``);
 * per contrast ``mode - reference``: the random-intercept mixed model's Wald z test and
-  the paired t test on the cell means, each Holm-adjusted within its family
+  the paired t test on the cell means (:func:`softnash_study.analysis.posthoc.paired_tests`), each Holm-adjusted within its family
   (:func:`softnash_study.analysis.stats.holm`).  An equivalence contrast uses the two one-sided
   tests (TOST) against its margin.
 
 Balanced complete data (every participant with the same number of finite trials in
 every mode of the metric) use the closed forms of :mod:`softnash_study.analysis.balanced`;
-anything else falls back to the statsmodels fit of :func:`softnash_study.analysis.analyze.mixed_model`,
+anything else falls back to the REML fit of :func:`softnash_study.analysis.models.mixed_model`,
 the ANOVA of the participants with every cell, and paired tests on the participants
 with both cells.
 
@@ -34,7 +34,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from softnash_study.analysis.balanced import mixed_contrasts, paired_contrasts, tost_p, wilson_interval
+from softnash_study.analysis.balanced import mixed_contrasts, tost_p, wilson_interval
 from softnash_study.config.contrasts import CONTRAST_METRICS, Analysis
 from softnash_study.analysis.metrics import balanced_scores
 from softnash_study.analysis.stats import holm, rm_anova
@@ -100,51 +100,58 @@ def _balanced_array(cells: dict, modes: list[str], participants: list[str]) -> O
     return np.array([[cells[(p, m)] for m in modes] for p in participants])
 
 
-def _tests_balanced(y: np.ndarray, modes: list[str], pairs: list[tuple[str, str]]) -> dict:
-    """``{(mode, ref): (d, se_mixed, df_mixed, p_mixed, se_paired, df_paired, p_paired)}`` from the closed forms."""
+def _paired(cell, modes: list[str], ref: str) -> dict:
+    """``{mode: (se, df, p)}`` of the paired t tests against ``ref`` (:func:`softnash_study.analysis.posthoc.paired_tests`).
+
+    ``se = mean_diff / t`` (NaN where the differences do not vary).
+    """
+    from softnash_study.analysis.posthoc import paired_tests
+
     out = {}
-    cells = y.mean(axis=2)
-    for ref in {r for _, r in pairs}:
+    for r in paired_tests(cell, modes, ref)["contrasts"]:
+        se = abs(r["mean_diff"] / r["t"]) if math.isfinite(r["t"]) and r["t"] != 0 else math.nan
+        out[r["mode"]] = (se, r["df"], r["p"])
+    return out
+
+
+def _tests_balanced(y: np.ndarray, modes: list[str], participants: list[str], pairs: list[tuple[str, str]]) -> dict:
+    """``{(mode, ref): (d, se_mixed, df_mixed, p_mixed, se_paired, df_paired, p_paired)}``: closed-form mixed model."""
+    import pandas as pd
+
+    out = {}
+    cell = pd.DataFrame(y.mean(axis=2), index=participants, columns=modes)
+    for ref in dict.fromkeys(r for _, r in pairs):
         j_ref = modes.index(ref)
         others = [j for j in range(len(modes)) if j != j_ref]
         mx = mixed_contrasts(y, j_ref).contrasts
-        pt = paired_contrasts(cells, j_ref)
+        pt = _paired(cell, modes, ref)
         for i, j in enumerate(others):
             if (modes[j], ref) in pairs:
                 out[(modes[j], ref)] = (float(mx.estimate[i]), float(mx.se[i]), math.inf, float(mx.p[i]),
-                                        float(pt.se[i]), float(pt.df[i]), float(pt.p[i]))
+                                        *pt[modes[j]])
     return out
 
 
 def _tests_fallback(trials: Sequence[dict], metric: str, modes: list[str], participants: list[str],
                     pairs: list[tuple[str, str]]) -> dict:
-    """The same tests for unbalanced or incomplete data: statsmodels' REML fit, paired tests on complete pairs."""
+    """The same tests for unbalanced or incomplete data: the REML fit of ``softnash analyze``, paired tests."""
     import pandas as pd
 
-    from softnash_study.analysis.analyze import mixed_model
+    from softnash_study.analysis.models import mixed_model
 
     df = pd.DataFrame([{"participant": t["participant"], "mode": t["mode"], metric: t[metric]} for t in trials])
     df[metric] = pd.to_numeric(df[metric], errors="coerce").astype(float)
     vals = df.dropna()
-    cell = vals.groupby(["participant", "mode"])[metric].mean().unstack("mode")
+    cell = vals.groupby(["participant", "mode"])[metric].mean().unstack("mode").reindex(columns=modes)
+    num = lambda v: math.nan if v is None else float(v)  # noqa: E731
     out = {}
-    for ref in {r for _, r in pairs}:
-        fit = mixed_model(vals, metric=metric, modes=modes, reference=ref)
-        by_mode = {c["mode"]: c for c in fit.get("contrasts", [])}
+    for ref in dict.fromkeys(r for _, r in pairs):
+        fit = {c["mode"]: c for c in mixed_model(vals, metric=metric, modes=modes, reference=ref).get("contrasts", [])}
+        pt = _paired(cell, modes, ref)
         for mode, r in pairs:
-            if r != ref:
-                continue
-            c = by_mode.get(mode, {})
-            num = lambda v: math.nan if v is None else float(v)  # noqa: E731
-            both = cell[[mode, ref]].dropna() if mode in cell and ref in cell else cell.iloc[0:0]
-            if len(both) >= 2:
-                pt = paired_contrasts(both.to_numpy(), 1)
-                paired = (float(pt.se[0]), float(pt.df[0]), float(pt.p[0]))
-                d = num(c.get("coef")) if c else float(pt.estimate[0])
-            else:
-                paired = (math.nan, math.nan, math.nan)
-                d = num(c.get("coef"))
-            out[(mode, ref)] = (d, num(c.get("se")), math.inf, num(c.get("p")), *paired)
+            if r == ref:
+                c = fit.get(mode, {})
+                out[(mode, ref)] = (num(c.get("coef")), num(c.get("se")), math.inf, num(c.get("p")), *pt[mode])
     return out
 
 
@@ -170,7 +177,7 @@ def study_tests(trials: Sequence[dict], *, modes: list[str], contrasts: Sequence
         y = _balanced_array(cells, used, participants)
         if y is not None:
             res = rm_anova(y.mean(axis=2))
-            tests[metric] = _tests_balanced(y, used, pairs)
+            tests[metric] = _tests_balanced(y, used, participants, pairs)
         else:
             fallback.append(metric)
             complete = [p for p in participants if all((p, m) in cells for m in used)]

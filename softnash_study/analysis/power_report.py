@@ -126,12 +126,12 @@ def write_outputs(out: Path, loaded, by_n: dict, contrasts, *, alpha: float, see
 
     Returns (document, files).
     """
-    from softnash_study.analysis.export import _atomic_write_text
+    from softnash_study.analysis.export import atomic_write_text
 
     doc = power_document(loaded, by_n, contrasts, alpha=alpha, seed=seed, studies=studies)
     files = [out / "power.json", out / "power.csv"]
-    _atomic_write_text(files[0], json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    _atomic_write_text(files[1], power_csv(doc))
+    atomic_write_text(files[0], json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    atomic_write_text(files[1], power_csv(doc))
     try:
         files += plot_power(doc, out / "power", test="mixed")
         files += plot_power(doc, out / "power_paired", test="paired")

@@ -129,7 +129,7 @@ def _check_args(participants: Sequence[int], studies: int, alpha: float) -> list
 
 def _saved_args(out: Path, args: dict) -> None:
     """Write the arguments of a new analysis, or check them against those saved in ``out``."""
-    from softnash_study.analysis.export import _atomic_write_text
+    from softnash_study.analysis.export import atomic_write_text
 
     path = out / ARGS_FILE
     if path.exists():
@@ -145,7 +145,7 @@ def _saved_args(out: Path, args: dict) -> None:
         return
     if out.exists() and any(out.iterdir()):
         raise InputError(f"--out: {out} is not empty and holds no power analysis; choose a new folder")
-    _atomic_write_text(path, json.dumps(args, indent=2) + "\n")
+    atomic_write_text(path, json.dumps(args, indent=2) + "\n")
 
 
 def _chunk_path(out: Path, n: int, start: int) -> Path:
@@ -229,7 +229,7 @@ def run_power(loaded, *, participants: Sequence[int], studies: int, out_dir: Pat
 
 
 def _run_chunks(loaded, seed, todo, out, results, scheduler, workers, progress, done) -> int:
-    from softnash_study.analysis.export import _atomic_write_text
+    from softnash_study.analysis.export import atomic_write_text
 
     client, cluster = _client(scheduler, workers)
     futures = []
@@ -250,7 +250,7 @@ def _run_chunks(loaded, seed, todo, out, results, scheduler, workers, progress, 
         for fut in as_completed(futures):
             n, a, b = span[fut.key]
             studies = fut.result()
-            _atomic_write_text(_chunk_path(out, n, a), json.dumps({"n": n, "studies": studies}) + "\n")
+            atomic_write_text(_chunk_path(out, n, a), json.dumps({"n": n, "studies": studies}) + "\n")
             results[(n, a)] = studies
             done += len(studies)
             progress(done)

@@ -14,7 +14,7 @@ from statsmodels.regression.mixed_linear_model import MixedLMParams
 from statsmodels.stats.proportion import proportion_confint
 from statsmodels.stats.weightstats import ttost_paired
 
-from softnash_study.analysis.balanced import mixed_contrasts, paired_contrasts, tost_p, wilson_interval
+from softnash_study.analysis.balanced import mixed_contrasts, tost_p, wilson_interval
 from softnash_study.analysis.planned import PlannedContrast, study_tests
 from softnash_study.analysis.stats import holm
 
@@ -74,24 +74,15 @@ def test_on_the_boundary_the_closed_form_has_the_higher_reml_likelihood():
     np.testing.assert_allclose(res.contrasts.estimate, fit.fe_params.to_numpy()[1:], rtol=1e-8)
 
 
-def test_paired_contrasts_equal_scipy_ttest_rel():
-    x = _table(6, 9, 4, 1, 1.0)[:, :, 0]
-    res = paired_contrasts(x, 2)
-    for i, j in enumerate([0, 1, 3]):
-        ref = st.ttest_rel(x[:, j], x[:, 2])
-        assert res.stat[i] == pytest.approx(ref.statistic, rel=1e-12)
-        assert res.p[i] == pytest.approx(ref.pvalue, rel=1e-10)
-        assert res.df[i] == 8
-
-
 def test_tost_equals_statsmodels_ttost_paired():
     rng = np.random.default_rng(7)
     a = rng.normal(0, 1, 15)
     b = a + rng.normal(0.1, 0.3, 15)
     margin = 0.4
     ref_p, _, _ = ttost_paired(b, a, -margin, margin)
-    pt = paired_contrasts(np.column_stack([a, b]), 0)
-    assert float(tost_p(pt.estimate, pt.se, pt.df, margin)[0]) == pytest.approx(ref_p, rel=1e-10)
+    dif = b - a
+    p = tost_p(dif.mean(), dif.std(ddof=1) / np.sqrt(dif.size), dif.size - 1, margin)
+    assert float(p) == pytest.approx(ref_p, rel=1e-10)
     # normal version: p = max(1 - Phi((d + M)/se), Phi((d - M)/se))
     d, se = 0.1, 0.2
     want = max(st.norm.sf((d + margin) / se), st.norm.cdf((d - margin) / se))
@@ -125,9 +116,13 @@ def test_study_tests_balanced_and_statsmodels_fallback_agree():
 
     slow = planned._tests_fallback(trials, "rms_mm", modes, sorted({t["participant"] for t in trials}),
                                    [("NASH_1", "CLASSIC"), ("NASH_2", "CLASSIC")])
-    bal = planned._tests_balanced(y, modes, [("NASH_1", "CLASSIC"), ("NASH_2", "CLASSIC")])
-    for key in bal:  # the fallback's optimiser stops within ~1e-4 of the optimum (the closed form is checked above)
-        np.testing.assert_allclose(np.array(slow[key], dtype=float), np.array(bal[key], dtype=float), rtol=1e-3)
+    bal = planned._tests_balanced(y, modes, sorted({t["participant"] for t in trials}),
+                                  [("NASH_1", "CLASSIC"), ("NASH_2", "CLASSIC")])
+    for key in bal:  # the fallback is softnash analyze's REML fit (optimisers + Newton polish)
+        np.testing.assert_allclose(np.array(slow[key], dtype=float), np.array(bal[key], dtype=float), rtol=1e-6)
+    # the paired columns are scipy's paired t test
+    ref = st.ttest_rel(y[:, 1, 0], y[:, 0, 0])
+    assert bal[("NASH_1", "CLASSIC")][6] == pytest.approx(ref.pvalue, rel=1e-10)
     # Holm over the planned family, the equivalence contrast through TOST
     d2, se2 = bal[("NASH_2", "CLASSIC")][0], bal[("NASH_2", "CLASSIC")][1]
     p = [bal[("NASH_1", "CLASSIC")][3], float(tost_p(d2, se2, math.inf, 1.0))]
