@@ -212,7 +212,8 @@ def _num(v) -> Optional[float]:
 
 def success(contrast: PlannedContrast, row: list, alpha: float, *, test: str) -> bool:
     """Did the contrast succeed in this study (Holm p < alpha, in the expected direction)?"""
-    d, p_holm = row[0], row[2] if test == "mixed" else row[4]
+    d = row[0]
+    p_holm = row[2] if test == "mixed" else row[4]
     if p_holm is None or d is None or not p_holm < alpha:
         return False
     if contrast.direction == "lower":

@@ -56,7 +56,8 @@ def power(
                     prog.console.print(f"continuing: {done} of {total} studies already saved in {out}")
                 if done < total and sys.stderr.isatty():  # the wait before the first study is done
                     prog.console.print(f"connecting to {scheduler}" if scheduler else
-                                       f"starting {workers or 'one per core'} local dask worker(s)")
+                                       f"starting {workers} local dask worker(s)" if workers else
+                                       "starting the local dask workers (one per core)")
             else:
                 prog.update(task, completed=done)
 

@@ -176,9 +176,13 @@ def _client(scheduler: Optional[str], workers: int):
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
+    import warnings
+
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    with warnings.catch_warnings():  # its status HTTP server moves to a free port when 8787 is taken: fine
+        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.CRITICAL)  # task errors reach us through the futures
     return Client(cluster), cluster
 
 
@@ -243,8 +247,7 @@ def _run_chunks(loaded, seed, todo, out, results, scheduler, workers, progress, 
             if wi["version"] != __version__:
                 raise InputError(f"--scheduler: worker {addr} runs softnash-study {wi['version']}, this is "
                                  f"{__version__}; install the same version on every worker")
-        lp = client.scatter(loaded, broadcast=True)
-        futures = [client.submit(run_chunk, lp, n, seed, a, b, key=f"softnash-power-{loaded.sha256[:12]}-{seed}-n{n}-{a}",
+        futures = [client.submit(run_chunk, loaded, n, seed, a, b, key=f"softnash-power-{loaded.sha256[:12]}-{seed}-n{n}-{a}",
                                  pure=False) for n, a, b in todo]
         span = {f.key: t for f, t in zip(futures, todo)}
         for fut in as_completed(futures):
