@@ -23,7 +23,6 @@ the same stream, value for value, as ``SimWorld`` draws a chunk at a time.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import Optional, Sequence
@@ -40,8 +39,6 @@ from softnash_study.simulator.participant import draw_participant, human_gains, 
 from softnash_study.servo.step import ServoStep
 from softnash_study.simulator.batch import TrialSpec, trial_inputs
 
-#: servo target-term chunk of the study simulator (ServoStep's default for a batch)
-SERVO_CHUNK = 256
 #: history rows beyond the participant's longest look-back and one chunk (a slide every ~this many steps)
 WINDOW_SLACK = 2048
 
@@ -49,7 +46,8 @@ WINDOW_SLACK = 2048
 @njit(cache=True, nogil=True)
 def metrics_kernel(n, gens, noisy, noise_scale, q_step, xu, m, state, hist, F_ol, L, D, x0, pred, K_h, drive_c, xi_c,
                    offset_c, factor, noise_ratio, lag_a, F_vol, env, k_co, target, target_velocity, G_e, c, c_len,
-                   G_s, fade, max_force, max_f2, max_v2, k_uh, F, fc, uh, step_flags, fault, K_co, AB, noise, out):
+                   G_s, fade, max_force, max_f2, max_v2, k_uh, F, fc, uh, step_flags, fault, K_co, AB, noise, out,
+                   pmode, po, pc):
     """Run a batch of ``B`` trials for ``n`` steps; ``out`` (B, 5) gets ``S_e, S_c, S_a, N_used, N_kept`` per trial.
 
     Per step ``k`` exactly what ``SimWorld`` + ``ServoStep`` + ``run_steps`` do: the participant
@@ -97,7 +95,7 @@ def metrics_kernel(n, gens, noisy, noise_scale, q_step, xu, m, state, hist, F_ol
                     noise[b, i] = g.standard_normal() * noise_scale[i]
         measure_kernel(xu, noise, noisy, q_step, m, state[k - base])
         servo_kernel(m, G_s, c[k - c_start], fade[k], max_force, max_f2, max_v2, k_uh, False, F, fc, uh, step_flags,
-                     fault)
+                     fault, pmode, target, target_velocity, k, po, pc)
         deviating = False
         for b in range(B):
             if env[b, k] != 0.0:
@@ -206,10 +204,8 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[Tria
     rows = max(op.delay_steps for op in ops) + chunk + WINDOW_SLACK
     world = SimWorld(trials=ops, target=sc.Q, sensor=sensor, n_samples=n, chunk=chunk, dtype=np.float64,
                      history_rows=rows)
-    servo = ServoStep(G=np.array(G), k_uh=np.array(k_uh), target=sc.Q, target_velocity=sc.QD,
-                      max_force_N=protocol.safety.max_force_N, max_velocity_m_s=protocol.safety.max_velocity_m_s,
-                      fade=_fade(protocol.trial, n), fade_in_samples=0, fade_out_samples=0,
-                      record_human_command=False, chunk=SERVO_CHUNK)
+    servo = ServoStep.for_protocol(protocol, G=np.array(G), k_uh=np.array(k_uh), target=sc.Q, target_velocity=sc.QD,
+                                   record_human_command=False)
     gens = tuple(np.random.default_rng(op.sensor_seed) for op in ops)
     sums = sc.sums
     metrics_kernel(n, gens, noisy, noise_scale, sensor.quantization_m, world.xu, world._m, world.state, world.human_force_hist,
@@ -217,7 +213,7 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[Tria
                    world.xi_c, world.offset_c, world.factor, world.noise_ratio, world.lag_a, world.F_vol, world.env,
                    world.k_co, sc.Q, sc.QD, servo.G_e, servo._c, servo.chunk, servo.G_s, servo.fade, servo.max_force,
                    servo.max_f2, servo.max_v2, servo.k_uh_1d, servo.force, servo.force_command, servo.human_command,
-                   servo.flags, servo.fault, world.K_co, world.AB, sc.noise, sums)
+                   servo.flags, servo.fault, world.K_co, world.AB, sc.noise, sums, servo.pmode, servo.po, servo.pc)
     dt = protocol.trial.dt
     res = []
     for b in range(B):
@@ -228,11 +224,3 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[Tria
                              conflict_J=conflict, assist_Ns=assist, nfi=conflict / assist if assist > 0 else math.nan,
                              complete=int(sums[b, 4]) == n, n_used=used))
     return res
-
-
-@functools.lru_cache(maxsize=4)
-def _fade(trial, n: int) -> np.ndarray:
-    """The servo's force envelope (as ServoStep.for_protocol makes it), computed once per trial length."""
-    from softnash_study.servo.step import fade_envelope
-
-    return fade_envelope(n, trial.dt, trial.fade_in_s, trial.fade_out_s)

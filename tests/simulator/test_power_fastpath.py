@@ -55,6 +55,16 @@ def test_fast_path_metrics_equal_those_of_the_recorded_samples(paper, slack, mon
     assert all(f.conflict_J > 0 for f, s in zip(fast, specs) if s.mode != "NONE")
 
 
+def test_fast_path_follows_the_passivity_controller(paper):
+    """With safety.passivity: control the controller changes the force; the sums still match the samples."""
+    text = open("protocols/softnash-omega6.yaml").read().replace("safety:\n", "safety:\n  passivity: control\n", 1)
+    p = parse_protocol(text)
+    assert p.safety.passivity == "control"
+    specs = _specs(p, ("P05",))
+    fast = simulate_metrics(p, specs, n_samples=N_STEPS, batch=len(specs))
+    _assert_metrics_equal(p, specs, fast, N_STEPS)
+
+
 def test_a_trial_gives_the_same_metrics_in_any_batch(paper):
     specs = _specs(paper, ("P03",))
     alone = [simulate_metrics(paper, [s], n_samples=N_STEPS, batch=1)[0] for s in specs[:3]]
