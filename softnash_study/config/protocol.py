@@ -27,12 +27,12 @@ from typing import Annotated, Literal, Optional, Union
 import numpy as np
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from softnash_study.config.contrasts import Analysis, check_against_modes
+from softnash_study.config.device import Device, Omega6Device, SimDevice  # noqa: F401  (re-exported)
 from softnash_study.config.lsl import Lsl
 from softnash_study.config.protocol_base import Range, _Model, _ordered_range
-from softnash_study.config.tuning import Tuning
-from softnash_study.config.device import Device, Omega6Device, SimDevice  # noqa: F401  (re-exported)
 from softnash_study.config.start import GoToStart
-from softnash_study.config.contrasts import Analysis, check_against_modes
+from softnash_study.config.tuning import Tuning
 from softnash_study.config.yamlio import format_validation_error, parse_yaml, read_text_file
 from softnash_study.errors import ProtocolError
 
