@@ -110,6 +110,7 @@ def _check_stop(stop, where: str) -> None:
 
 
 def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
+    from softnash_study.tuning import refuse_adaptive
     from softnash_study import storage
     from softnash_study.config.targets import generate_target
     from softnash_study.devices.sim import chunk_length
@@ -122,6 +123,7 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
     path = participant_path(opts.data_dir, pid)
     loaded = load_protocol(opts.protocol)
     p = loaded.protocol
+    refuse_adaptive(p, opts.protocol, "run")
     backend = opts.device or p.device.backend
     from softnash_study.devices.base import device_class
 

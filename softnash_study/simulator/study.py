@@ -158,6 +158,9 @@ def simulate_study(loaded: LoadedProtocol, *, participants: int, data_dir: Path,
     ``workers=0`` chooses ``min(cpu count, number of batches)``.  Existing files are
     never overwritten: the call refuses up front if any target file exists.
     """
+    from softnash_study.tuning import refuse_adaptive
+
+    refuse_adaptive(loaded.protocol, loaded.path, "simulate")
     if participants < 1:
         raise InputError(f"--participants: must be >= 1, got {participants}")
     if workers < 0:
