@@ -242,9 +242,22 @@ def release_warning(name: str, r: ReleaseAnalysis, model: StylusModel) -> str:
             f"{need} (the protocol models {model_b} N s/m, an unmeasured figure)")
 
 
+def protocol_velocity_window_s(protocol: Protocol) -> float:
+    """The protocol's velocity-estimator window (``device.velocity_window_ms``), s."""
+    device = getattr(protocol, "device", None)
+    window = getattr(device, "velocity_window", None)
+    return DEFAULT_VELOCITY_WINDOW_S if window is None else float(window) / 1000.0
+
+
 def compute_gains(protocol: Protocol, *, effort_scale: float = 1.0,
-                  velocity_window_s: float = DEFAULT_VELOCITY_WINDOW_S) -> StudyGains:
-    """All modes' gains for ``protocol`` (raises ModelError for an unusable model)."""
+                  velocity_window_s: Optional[float] = None) -> StudyGains:
+    """All modes' gains for ``protocol`` (raises ModelError for an unusable model).
+
+    ``velocity_window_s``: the SDK velocity estimator's window modelled in each mode's released
+    worst case; None takes the protocol's ``device.velocity_window_ms`` (the SDK's 20 ms default).
+    """
+    if velocity_window_s is None:
+        velocity_window_s = protocol_velocity_window_s(protocol)
     model = stylus_model(as_vector3(protocol.stylus.mass_kg), as_vector3(protocol.stylus.damping_Ns_per_m), protocol.trial.dt)
     ctrl = protocol.controller
     Q, R, S, alpha = _weights(ctrl)

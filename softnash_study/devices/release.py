@@ -33,7 +33,6 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from softnash_study.control.estimator import DEFAULT_VELOCITY_WINDOW_S
 from softnash_study.errors import DeviceError, InputError
 from softnash_study.servo.pacer import Pacer
 from softnash_study.servo.step import ServoStep, fade_envelope
@@ -189,20 +188,21 @@ def run_release_check(device, protocol, mode: str, *, out: Callable[[str], None]
     The sim backend runs the worst case by itself (``SimDevice`` built with no damping and the
     SDK's window); on a hardware device the experimenter holds the handle and lets go.
     """
-    from softnash_study.control.modes import compute_gains
+    from softnash_study.control.modes import compute_gains, protocol_velocity_window_s
 
     gains = compute_gains(protocol)
+    window_s = protocol_velocity_window_s(protocol)
     if mode not in protocol.mode_names:
         raise InputError(f"--release-test: no mode {mode!r} in the protocol (modes: {', '.join(protocol.mode_names)})")
     simulated = bool(device.info().simulated)
     if simulated and callable(getattr(device, "unheld", None)):  # the simulator's worst case: no friction
-        device.unheld(damping_Ns_per_m=0.0, velocity_window_s=DEFAULT_VELOCITY_WINDOW_S)
+        device.unheld(damping_Ns_per_m=0.0, velocity_window_s=window_s)
     q = np.asarray(protocol.safety.workspace.center, dtype=float)
     out(f"release test of {mode}: stationary target at the workspace centre "
         f"({', '.join(f'{x * 1e3:+.1f}' for x in q)} mm), passivity {protocol.safety.passivity_mode}, force bound "
         f"{protocol.safety.max_force_N:g} N, velocity fault at {protocol.safety.max_velocity_m_s:g} m/s")
     if simulated:
-        out(f"simulated: no friction, velocity from the SDK's {DEFAULT_VELOCITY_WINDOW_S * 1e3:g} ms window; a hand "
+        out(f"simulated: no friction, velocity from the SDK's {window_s * 1e3:g} ms window; a hand "
             f"moves the stylus {offset_m * 1e3:g} mm off the target, holds it and lets go")
     else:
         out(f"forces on: move the handle about {offset_m * 1e3:g} mm off the target, hold it still, and let go when "
