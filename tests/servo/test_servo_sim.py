@@ -52,7 +52,10 @@ def test_clipped_force_never_exceeds_the_bound_and_keeps_direction(f, fmax):
     assert np.linalg.norm(F[0]) <= fmax * (1 + 1e-12)
     ref, clipped = clip_force(np.array(f)[None], fmax)
     np.testing.assert_allclose(F[0], ref[0], rtol=1e-12, atol=1e-12)
-    assert bool(servo.flags[0] & FLAG_CLIPPED) == bool(clipped[0])
+    # the flag says whether the bound was exceeded; within a rounding error of the bound (||f||^2 in
+    # the kernel against ||f|| in the reference) either answer is right, and the force is the same
+    if abs(np.linalg.norm(f) - fmax) > 1e-12 * fmax:
+        assert bool(servo.flags[0] & FLAG_CLIPPED) == bool(clipped[0])
 
 
 def test_servo_law_equals_G_times_error_state(gains):
