@@ -50,6 +50,10 @@ class DeviceError(SoftNashError, OSError):
     exit_code = 4
 
 
+class BackendUnavailable(DeviceError):
+    """A registered device backend whose module or class cannot be loaded (a missing extra, a broken install)."""
+
+
 class TrialAborted(SoftNashError):
     """A trial stopped before its end (fault, device error, interrupt); the samples so far are kept."""
 

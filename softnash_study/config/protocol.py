@@ -29,13 +29,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from softnash_study.config.lsl import Lsl
 from softnash_study.config.yamlio import format_validation_error, parse_yaml, read_text_file
+from softnash_study.devices.factory import BACKEND_NAMES, BACKENDS
 from softnash_study.errors import ProtocolError
 
-#: The Omega.6's continuous translational force (Force Dimension data sheet: 12.0 N).
-OMEGA6_MAX_FORCE_N = 12.0
-#: Force bound of the simulator and the mouse backend (they have no physical limit;
-#: the Omega.6's is used so that a protocol piloted on them is valid on the device).
-DEVICE_FORCE_LIMIT_N = {"sim": OMEGA6_MAX_FORCE_N, "omega6": OMEGA6_MAX_FORCE_N, "mouse": OMEGA6_MAX_FORCE_N}
+#: ``device.backend``: one of the registered backends (:data:`~softnash_study.devices.factory.BACKENDS`)
+BackendName = Literal[BACKEND_NAMES]  # type: ignore[valid-type]
 
 MODE_NAME = re.compile(r"^[A-Z][A-Z0-9_]*$")
 QUESTIONNAIRE_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -173,7 +171,7 @@ class Trial(_Model):
         return int(round(self.duration_s * self.sample_rate_hz))
 
 
-class SimDevice(_Model):
+class SimSettings(_Model):
     """The simulated stylus: the stylus model's physics plus optional mismatch and sensor effects."""
 
     mass_scale: float = Field(1.0, gt=0, description="True mass / modelled mass (model mismatch).")
@@ -183,7 +181,7 @@ class SimDevice(_Model):
     quantization_m: float = Field(0.0, ge=0, description="Encoder quantisation step of the position reading, m (0: none).")
 
 
-class Omega6Device(_Model):
+class Omega6Settings(_Model):
     index: Optional[int] = Field(None, ge=0, description="Device index (dhdOpenID); null opens the first device.")
     gravity_compensation: bool = True
     watchdog_ms: Optional[int] = Field(
@@ -192,10 +190,10 @@ class Omega6Device(_Model):
     brakes_on_close: bool = Field(True, description="Engage the electromagnetic brakes when the device is closed.")
 
 
-class Device(_Model):
-    backend: Literal["sim", "omega6", "mouse"] = "sim"
-    sim: SimDevice = SimDevice()
-    omega6: Omega6Device = Omega6Device()
+class DeviceSettings(_Model):
+    backend: BackendName = "sim"
+    sim: SimSettings = SimSettings()
+    omega6: Omega6Settings = Omega6Settings()
 
 
 class Stylus(_Model):
@@ -436,7 +434,7 @@ class Protocol(_Model):
     schema_version: Literal[1] = 1
     study: Study
     trial: Trial
-    device: Device = Device()
+    device: DeviceSettings = DeviceSettings()
     stylus: Stylus
     controller: Controller
     modes: list[Mode] = Field(min_length=1)
@@ -452,7 +450,7 @@ class Protocol(_Model):
         for j, name in enumerate(names):
             if name in names[:j]:
                 raise ValueError(f"modes[{j}].name: must be unique (also modes[{names.index(name)}].name)")
-        limit = DEVICE_FORCE_LIMIT_N[self.device.backend]
+        limit = BACKENDS[self.device.backend].max_force_N
         if self.safety.max_force_N > limit:
             raise ValueError(
                 f"safety.max_force_N must not exceed the {self.device.backend} limit of {limit} N, got {self.safety.max_force_N}"

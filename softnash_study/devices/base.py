@@ -11,12 +11,13 @@ bookkeeping.  Backends implement four small private methods::
 
 In the 1 kHz path, :meth:`read` and :meth:`send_force` are explicit calls that
 fill caller-owned arrays and allocate nothing.  Backends are chosen by name and
-imported lazily (:func:`open_device`), so no vendor SDK is loaded unless chosen.
+imported lazily through the one registry (:mod:`softnash_study.devices.factory`), so
+no vendor SDK is loaded unless chosen; each builds itself from a protocol
+(:meth:`Device.from_protocol`).
 """
 
 from __future__ import annotations
 
-import importlib
 import math
 import time
 import warnings
@@ -27,14 +28,6 @@ from typing import Any, Optional
 import numpy as np
 
 from softnash_study.errors import DeviceError, InputError
-
-#: backend name -> "module:class", imported only when chosen
-BACKENDS: dict[str, str] = {
-    "sim": "softnash_study.devices.sim:SimDevice",
-    "omega6": "softnash_study.devices.omega:Omega6Device",
-    "mouse": "softnash_study.devices.mouse:MouseDevice",
-}
-
 
 @dataclass
 class DeviceInfo:
@@ -74,6 +67,14 @@ class Device(ABC):
         self._open_flag = False
         self._info: Optional[DeviceInfo] = None
         self._fbuf = np.zeros(3)
+
+    @classmethod
+    def from_protocol(cls, protocol: Any = None, *, participant: Optional[str] = None, display: Any = None,
+                      max_force_N: Optional[float] = None) -> "Device":
+        """An unopened device configured from ``protocol`` (its ``safety.max_force_N`` unless ``max_force_N``
+        is given, and its ``device.<backend>`` settings).  ``participant`` and ``display`` serve the
+        backends that need them (the simulated participant, the mouse window); others ignore them."""
+        return cls(max_force_N=force_bound(protocol, max_force_N))
 
     # ----------------------------------------------------------------- lifecycle
     def open(self) -> "Device":
@@ -151,10 +152,10 @@ class Device(ABC):
             raise DeviceError(f"{self.backend}: device is not open")
         return self._info
 
-    def prepare_trial(self, context: Any) -> None:
-        """Hook called before each trial with the trial's context (target path, mode gains).
+    def prepare_trial(self, context: Optional[TrialContext]) -> None:
+        """Hook called before each trial with the trial's :class:`TrialContext` (target path, mode gains).
 
-        Physical devices ignore it; the simulator uses it to brief its simulated participant.
+        Physical devices ignore it; the simulator briefs its simulated participant with it.
         """
 
     # ----------------------------------------------------------------- backends
@@ -171,16 +172,22 @@ class Device(ABC):
     def _write(self, force: np.ndarray) -> None: ...
 
 
-def device_class(name: str) -> type[Device]:
-    """Import and return the backend class registered under ``name``."""
-    try:
-        target = BACKENDS[name]
-    except KeyError:
-        raise InputError(f"--device: unknown backend {name!r}, choose one of {', '.join(BACKENDS)}") from None
-    mod, _, cls = target.partition(":")
-    return getattr(importlib.import_module(mod), cls)
+@dataclass(frozen=True)
+class TrialContext:
+    """What a device is told before a trial (:meth:`Device.prepare_trial`): the trial's
+    target path (:class:`~softnash_study.config.targets.TargetPath`), the mode's gains
+    (:class:`~softnash_study.control.modes.ModeGains`), the trial seed and its length."""
+
+    target: Any
+    mode: Any
+    seed: int
+    n_samples: int
 
 
-def open_device(name: str, **settings: Any) -> Device:
-    """Create the backend ``name`` with ``settings`` and open it."""
-    return device_class(name)(**settings).open()
+def force_bound(protocol: Any, max_force_N: Optional[float]) -> float:
+    """``max_force_N`` if given, else the protocol's ``safety.max_force_N``."""
+    if max_force_N is not None:
+        return float(max_force_N)
+    if protocol is None:
+        raise InputError("max_force_N: give a force bound or a protocol")
+    return float(protocol.safety.max_force_N)

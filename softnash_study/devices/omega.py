@@ -34,7 +34,7 @@ from typing import Any, Optional
 import numpy as np
 
 from softnash_study.devices import dhd as _dhd
-from softnash_study.devices.base import Device, DeviceInfo
+from softnash_study.devices.base import Device, DeviceInfo, force_bound
 from softnash_study.errors import DeviceError, InputError
 
 #: the SDK's velocity estimator window, ms (dhdc.h DHD_VELOCITY_WINDOW)
@@ -70,6 +70,16 @@ class Omega6Device(Device):
     """
 
     backend = "omega6"
+
+    @classmethod
+    def from_protocol(cls, protocol=None, *, participant=None, display=None, max_force_N=None) -> "Omega6Device":
+        """The Omega.6 with the protocol's ``device.omega6`` settings (the defaults without a protocol)."""
+        if protocol is None:
+            return cls(max_force_N=force_bound(protocol, max_force_N))
+        o = protocol.device.omega6
+        return cls(max_force_N=force_bound(protocol, max_force_N), index=o.index,
+                   gravity_compensation=o.gravity_compensation, watchdog_ms=o.watchdog_ms,
+                   brakes_on_close=o.brakes_on_close)
 
     def __init__(self, *, max_force_N: float, index: Optional[int] = None, gravity_compensation: bool = True,
                  watchdog_ms: Optional[int] = 20, brakes_on_close: bool = True, lib_path: Optional[str] = None):

@@ -27,12 +27,18 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from softnash_study.config.protocol import SimDevice as SimSettings
+from softnash_study.config.protocol import SimSettings
 from softnash_study.control.estimator import window_samples
-from softnash_study.devices.base import Device, DeviceInfo
+from softnash_study.devices.base import Device, DeviceInfo, TrialContext, force_bound
 from softnash_study.errors import DeviceError
 from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
-from softnash_study.simulator.participant import OperatorTrial
+from softnash_study.simulator.participant import (
+    OperatorTrial,
+    ParticipantParams,
+    draw_participant,
+    participant_seed,
+    prepare_operator_trial,
+)
 
 
 def chunk_length(protocol) -> int:
@@ -59,13 +65,13 @@ class SimWorld:
     Notes
     -----
     Within a chunk everything the participant does open loop is computed at once
-    (:func:`~softnash_study.kernels.participant_chunk_kernel`)::
+    (:func:`~softnash_study.simulator.kernels.participant_chunk_kernel`)::
 
         F_vol[j] = a F_vol[j-1] + (1 - a) c[j]
         F_ol[j]  = F_vol[j] + e[j] k_co g[j]
 
     so a step is ``u = F + F_ol[j] - e[j] (k_co p + b_co p')`` and one product
-    ``x <- [A | B] [x; u]`` per trial (:func:`~softnash_study.kernels.advance_kernel`).
+    ``x <- [A | B] [x; u]`` per trial (:func:`~softnash_study.simulator.kernels.advance_kernel`).
     """
 
     def __init__(self, *, trials: Sequence[OperatorTrial], target: np.ndarray, sensor: SimSettings, n_samples: int,
@@ -154,12 +160,15 @@ class SimWorld:
 
 
 class SimDevice(Device):
-    """The simulator behind the Device interface (a batch of one).
+    """The simulator behind the Device interface (a batch of one), with its own simulated participant.
 
-    Without a trial context (``prepare_trial``) nobody holds the stylus: it is the bare
+    The participant is drawn from the protocol's population with ``participant_seed``
+    (:meth:`from_protocol` derives it from the study seed and the participant ID, as the
+    study simulator does), once, at the first trial.  Without a trial context
+    (``prepare_trial(None)``, or before any) nobody holds the stylus: it is the bare
     mass-damper of the protocol's stylus model (0.3 kg, 2 N s/m without a protocol), moved
     only by the forces sent to it.  With one, the simulated participant tracks that
-    trial's target.  ``last_force`` is the last force the device received.
+    trial's target in that mode.  ``last_force`` is the last force the device received.
 
     For the release test (:mod:`softnash_study.devices.release`) the unheld stylus can be
     the worst case: ``unheld_damping_Ns_per_m`` replaces the model's damping (0: none) and
@@ -169,6 +178,13 @@ class SimDevice(Device):
 
     backend = "sim"
 
+    @classmethod
+    def from_protocol(cls, protocol=None, *, participant=None, display=None, max_force_N=None) -> "SimDevice":
+        """The simulator of ``protocol``; its participant is the one the study simulator draws for the
+        ID ``participant`` (seed ``participant_seed(study.seed, participant)``; 0 without an ID)."""
+        seed = participant_seed(protocol.study.seed, participant) if protocol is not None and participant else 0
+        return cls(max_force_N=force_bound(protocol, max_force_N), protocol=protocol, participant_seed=seed)
+
     def __init__(self, *, max_force_N: float, protocol=None, participant_seed: int = 0, clock=None,
                  unheld_damping_Ns_per_m: Optional[float] = None, velocity_window_s: Optional[float] = None):
         super().__init__(max_force_N=max_force_N)
@@ -176,6 +192,7 @@ class SimDevice(Device):
         self.participant_seed = int(participant_seed)
         self.last_force = np.zeros(3)
         self._world: Optional[SimWorld] = None
+        self._params: Optional[ParticipantParams] = None
         self._k = 0
         self._n = 0
         from softnash_study.config.protocol import as_vector3
@@ -202,15 +219,20 @@ class SimDevice(Device):
     def _close(self) -> None:
         self._world = None
 
-    def prepare_trial(self, context) -> None:
-        """``context``: an object with ``operator`` (OperatorTrial), ``target`` (N, 3), ``n_samples``, ``chunk``."""
-        if getattr(context, "operator", None) is None:
+    def prepare_trial(self, context: Optional[TrialContext]) -> None:
+        """Brief the simulated participant for this trial (target path, mode, trial seed); ``None``: let go."""
+        if context is None:
             self._world = None  # nobody holds the stylus
             return
-        if self.protocol is None:
+        p = self.protocol
+        if p is None:
             raise DeviceError("sim: a protocol is needed to simulate a participant")
-        self._world = SimWorld(trials=[context.operator], target=np.asarray(context.target)[None],
-                                 sensor=self.protocol.device.sim, n_samples=context.n_samples, chunk=context.chunk)
+        if self._params is None:
+            self._params = draw_participant(p.population, self.participant_seed)
+        op = prepare_operator_trial(protocol=p, params=self._params, mode=context.mode, target=context.target,
+                                    trial_seed=context.seed)
+        self._world = SimWorld(trials=[op], target=np.asarray(context.target.position)[None], sensor=p.device.sim,
+                               n_samples=context.n_samples, chunk=chunk_length(p))
         self._k = 0
         self._n = context.n_samples
 

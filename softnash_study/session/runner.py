@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Optional
 
 from softnash_study.clock import now_iso
-from softnash_study.config.protocol import LoadedProtocol, load_protocol
+from softnash_study.config.protocol import load_protocol
 from softnash_study.control.modes import compute_gains
 from softnash_study.errors import DeviceError, InputError, SessionInterrupted, TrialAborted
 from softnash_study.records import QuestionnaireResult, TrialRecord
@@ -77,24 +77,6 @@ class SessionResult:
     finished: bool = False
 
 
-def _open_device(name: str, loaded: LoadedProtocol, pid: str, display=None):
-    from softnash_study.devices.base import device_class
-    from softnash_study.simulator.batch import participant_seed
-
-    p = loaded.protocol
-    cls = device_class(name)
-    if name == "sim":
-        return cls(max_force_N=p.safety.max_force_N, protocol=p, participant_seed=participant_seed(p.study.seed, pid))
-    if name == "omega6":
-        o = p.device.omega6
-        return cls(max_force_N=p.safety.max_force_N, index=o.index, gravity_compensation=o.gravity_compensation,
-                   watchdog_ms=o.watchdog_ms, brakes_on_close=o.brakes_on_close)
-    if name == "mouse":  # the pointer in the participant window drives the cursor
-        ws = p.safety.workspace
-        return cls(max_force_N=p.safety.max_force_N, display=display, workspace_min=ws.min_m, workspace_max=ws.max_m)
-    return cls(max_force_N=p.safety.max_force_N)
-
-
 def _metrics_line(record: TrialRecord) -> tuple[float, float]:
     from softnash_study.analysis.metrics import trial_metrics
 
@@ -126,20 +108,18 @@ def _check_stop(stop, where: str) -> None:
 def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
     from softnash_study import storage
     from softnash_study.config.targets import generate_target
-    from softnash_study.devices.sim import chunk_length
+    from softnash_study.devices.base import TrialContext
+    from softnash_study.devices.factory import backend as backend_entry
+    from softnash_study.devices.factory import make_device
     from softnash_study.questionnaires import ScriptedAnswers, load_questionnaires
     from softnash_study.servo.trial import run_trial
-    from softnash_study.simulator.batch import TrialContext, participant_seed
-    from softnash_study.simulator.participant import draw_participant, prepare_operator_trial
 
     pid = opts.participant
     path = participant_path(opts.data_dir, pid)
     loaded = load_protocol(opts.protocol)
     p = loaded.protocol
     backend = opts.device or p.device.backend
-    from softnash_study.devices.base import device_class
-
-    device_class(backend)  # an unknown --device is refused before anything is written
+    entry = backend_entry(backend)  # an unknown --device is refused before anything is written
     gains = compute_gains(p)
     questionnaires = load_questionnaires(p.questionnaires, base_dir=Path(opts.protocol).resolve().parent)
     qnames = [q.name for q in questionnaires]
@@ -147,9 +127,9 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
     ui.blind = ui.blind or opts.blind
     interactive = opts.interactive if opts.interactive is not None else (answers is None and ui.inp.isatty())
     ui.interactive = interactive
-    hardware = backend == "omega6"
+    hardware = entry.physical
     realtime = opts.realtime if opts.realtime is not None else hardware
-    simulated = backend != "omega6"
+    simulated = not entry.physical
 
     if path.exists():
         state = storage.session_state(path, questionnaire_names=qnames)
@@ -233,9 +213,8 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
         if answers is not None:
             storage.commit_questionnaires(path, f"{idx:02d}_{planned[idx - 1][0]}", res)
 
-    params = draw_participant(p.population, participant_seed(p.study.seed, pid)) if backend == "sim" else None
-    display = _start_display(opts, p, hardware or backend == "mouse", ui)
-    device = _open_device(backend, loaded, pid, display)
+    display = _start_display(opts, p, hardware or entry.needs_display, ui)
+    device = make_device(backend, p, participant=pid, display=display)
     _check_stop(stop, "before the first trial")
     streams = None
     status = "interrupted"
@@ -271,10 +250,9 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                 n = p.trial.n_samples
                 target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt,
                                          seed=nxt.seed)
-                op = None if params is None else prepare_operator_trial(protocol=p, params=params, mode=mg,
-                                                                         target=target, trial_seed=nxt.seed)
-                # every backend is briefed (the Omega.6 re-enables forces dropped by its watchdog between trials)
-                device.prepare_trial(TrialContext(operator=op, target=target.position, n_samples=n, chunk=chunk_length(p)))
+                # every backend is briefed (the simulator's participant learns the target and the mode; the
+                # Omega.6 re-enables forces dropped by its watchdog between trials)
+                device.prepare_trial(TrialContext(target=target, mode=mg, seed=nxt.seed, n_samples=n))
                 ui.experimenter(f"trial {nxt.index}/{len(planned)}: {'mode hidden' if ui.blind else 'mode ' + nxt.mode} (seed {nxt.seed})")
                 ui.participant(f"\nTrial {nxt.index} of {len(planned)}. Keep the cursor on the target as closely as you "
                                "can, moving naturally. It lasts "
