@@ -29,7 +29,6 @@ match the schedule) raises :class:`~softnash_study.errors.InputError`.
 
 from __future__ import annotations
 
-import os
 import shutil
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -42,7 +41,7 @@ from softnash_study.clock import now_iso
 from softnash_study.errors import InputError, StorageError
 from softnash_study.records import SCHEMA_VERSION, QuestionnaireResult, TrialRecord
 from softnash_study.storage.atomic import (
-    PathLike, _fsync_dir, _fsync_file, _one_line, _unlink_quiet, participant_lock, tmp_path,
+    FolderSyncError, PathLike, _one_line, atomic_write, participant_lock, tmp_path,
 )
 from softnash_study.storage.checks import (
     _check_common, _check_events, _check_iso, _check_questionnaires, _check_record,
@@ -223,43 +222,40 @@ def _commit(path: Path, mutate: Callable[[h5py.File], None], *,
     paths to leave out; the copy is then rewritten object by object so that the space
     of the dropped objects is really freed.  The caller holds the lock.
     """
-    tmp = tmp_path(path)
-    _unlink_quiet(tmp)  # stale copy of a crashed commit (we hold the lock: nobody else writes it)
     with _open_read(path) as f:
         _check_structure(f, path, deep=False)
         dropped = {"/" + d.lstrip("/") for d in drop(f)} if drop is not None else set()
+
+    def write(tmp: Path) -> None:
+        if dropped:
+            with h5py.File(path, "r") as src, h5py.File(tmp, "w") as dst:
+                for k, v in src.attrs.items():
+                    dst.attrs[k] = v
+                _copy_except(src, dst, dropped)
+                mutate(dst)
+                dst.attrs["modified"] = now_iso()
+                dst.flush()
+        else:
+            shutil.copyfile(path, tmp)
+            with h5py.File(tmp, "r+") as dst:
+                mutate(dst)
+                dst.attrs["modified"] = now_iso()
+                dst.flush()
+
+    # a stale <file>.tmp of a crashed commit is replaced (we hold the lock: nobody else writes it)
+    _write_atomically(path, write, failed="commit failed, the file is unchanged", synced="committed")
+
+
+def _write_atomically(path: Path, write: Callable[[Path], None], *, failed: str, synced: str) -> None:
+    """:func:`atomic_write` through ``<file>.tmp``, its errors as one StorageError line."""
     try:
-        try:
-            if dropped:
-                with h5py.File(path, "r") as src, h5py.File(tmp, "w") as dst:
-                    for k, v in src.attrs.items():
-                        dst.attrs[k] = v
-                    _copy_except(src, dst, dropped)
-                    mutate(dst)
-                    dst.attrs["modified"] = now_iso()
-                    dst.flush()
-            else:
-                shutil.copyfile(path, tmp)
-                with h5py.File(tmp, "r+") as dst:
-                    mutate(dst)
-                    dst.attrs["modified"] = now_iso()
-                    dst.flush()
-            _fsync_file(tmp)
-        except (InputError, StorageError):
-            raise
-        except (OSError, ValueError, RuntimeError, KeyError, TypeError) as exc:
-            raise StorageError(f"{path}: commit failed, the file is unchanged ({_one_line(exc)})") from None
-        try:
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise StorageError(f"{path}: commit failed, the file is unchanged ({_one_line(exc)})") from None
-    except BaseException:
-        _unlink_quiet(tmp)
+        atomic_write(path, write, tmp=tmp_path(path))
+    except (InputError, StorageError):
         raise
-    try:
-        _fsync_dir(path.parent)
-    except OSError as exc:
-        raise StorageError(f"{path}: committed, but the folder could not be synced ({_one_line(exc)})") from None
+    except FolderSyncError as exc:
+        raise StorageError(f"{path}: {synced}, but the folder could not be synced ({_one_line(exc)})") from None
+    except (OSError, ValueError, RuntimeError, KeyError, TypeError) as exc:
+        raise StorageError(f"{path}: {failed} ({_one_line(exc)})") from None
 
 
 def _write_new(path: Path, fill: Callable[[h5py.File], None], *, overwrite: bool) -> None:
@@ -269,26 +265,13 @@ def _write_new(path: Path, fill: Callable[[h5py.File], None], *, overwrite: bool
     with participant_lock(path):
         if path.exists() and not overwrite:
             raise InputError(f"{path}: participant file already exists; it is never overwritten")
-        tmp = tmp_path(path)
-        _unlink_quiet(tmp)
-        try:
-            try:
-                with h5py.File(tmp, "w") as f:
-                    fill(f)
-                    f.flush()
-                _fsync_file(tmp)
-                os.replace(tmp, path)
-            except (InputError, StorageError):
-                raise
-            except (OSError, ValueError, RuntimeError, KeyError, TypeError) as exc:
-                raise StorageError(f"{path}: cannot write the participant file ({_one_line(exc)})") from None
-        except BaseException:
-            _unlink_quiet(tmp)
-            raise
-        try:
-            _fsync_dir(path.parent)
-        except OSError as exc:
-            raise StorageError(f"{path}: written, but the folder could not be synced ({_one_line(exc)})") from None
+
+        def write(tmp: Path) -> None:
+            with h5py.File(tmp, "w") as f:
+                fill(f)
+                f.flush()
+
+        _write_atomically(path, write, failed="cannot write the participant file", synced="written")
 
 
 def create_participant_file(path: PathLike, *, participant: str, loaded_protocol: Any,
