@@ -25,28 +25,17 @@ from pathlib import Path
 from typing import Annotated, Literal, Optional, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
+from softnash_study.config.device import DeviceSettings
 from softnash_study.config.lsl import Lsl
+from softnash_study.config.model import _Model
 from softnash_study.config.yamlio import format_validation_error, parse_yaml, read_text_file
-from softnash_study.devices.factory import BACKEND_NAMES, BACKENDS
+from softnash_study.devices.factory import BACKENDS
 from softnash_study.errors import ProtocolError
-
-#: ``device.backend``: one of the registered backends (:data:`~softnash_study.devices.factory.BACKENDS`)
-BackendName = Literal[BACKEND_NAMES]  # type: ignore[valid-type]
 
 MODE_NAME = re.compile(r"^[A-Z][A-Z0-9_]*$")
 QUESTIONNAIRE_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
-
-def _is_numeric(annotation) -> bool:
-    """True for float/int annotations and unions or lists of them (not bool)."""
-    import typing
-
-    if annotation in (float, int):
-        return True
-    args = typing.get_args(annotation)
-    return bool(args) and any(_is_numeric(a) for a in args if a is not type(None))
-
 
 # A weight is a scalar (times I3), a 3-vector (diagonal) or a 3x3 matrix.
 Weight3 = Union[float, list[float], list[list[float]]]
@@ -78,32 +67,6 @@ def as_vector3(value: Union[float, list[float]]) -> np.ndarray:
     if arr.ndim == 0:
         return np.full(3, float(arr))
     return arr.copy()
-
-
-def _no_bools(value):
-    """YAML's true/false must not pass for 1/0 in a number field."""
-    if isinstance(value, bool):
-        raise ValueError("must be a number, not true/false")
-    if isinstance(value, list):
-        for v in value:
-            _no_bools(v)
-    return value
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _refuse_bools_for_numbers(cls, data):
-        if isinstance(data, dict):
-            for name, field in cls.model_fields.items():
-                if name in data and isinstance(data[name], (bool, list)) and _is_numeric(field.annotation):
-                    try:
-                        _no_bools(data[name])
-                    except ValueError as exc:
-                        raise ValueError(f"{name}: {exc}") from None
-        return data
 
 
 def _check_weight(value: Weight3, *, positive_definite: bool, symmetric: bool = True) -> Weight3:
@@ -169,31 +132,6 @@ class Trial(_Model):
     @property
     def n_samples(self) -> int:
         return int(round(self.duration_s * self.sample_rate_hz))
-
-
-class SimSettings(_Model):
-    """The simulated stylus: the stylus model's physics plus optional mismatch and sensor effects."""
-
-    mass_scale: float = Field(1.0, gt=0, description="True mass / modelled mass (model mismatch).")
-    damping_scale: float = Field(1.0, gt=0, description="True damping / modelled damping (model mismatch).")
-    position_noise_m: float = Field(0.0, ge=0, description="Std of white noise on the position reading, m.")
-    velocity_noise_m_s: float = Field(0.0, ge=0, description="Std of white noise on the velocity reading, m/s.")
-    quantization_m: float = Field(0.0, ge=0, description="Encoder quantisation step of the position reading, m (0: none).")
-
-
-class Omega6Settings(_Model):
-    index: Optional[int] = Field(None, ge=0, description="Device index (dhdOpenID); null opens the first device.")
-    gravity_compensation: bool = True
-    watchdog_ms: Optional[int] = Field(
-        20, ge=1, le=31, description="SDK watchdog: the device drops forces if not updated for this long, ms (1..31: dhdSetWatchdog takes 125 us ticks in a byte; null: off)."
-    )
-    brakes_on_close: bool = Field(True, description="Engage the electromagnetic brakes when the device is closed.")
-
-
-class DeviceSettings(_Model):
-    backend: BackendName = "sim"
-    sim: SimSettings = SimSettings()
-    omega6: Omega6Settings = Omega6Settings()
 
 
 class Stylus(_Model):

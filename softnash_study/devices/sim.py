@@ -27,7 +27,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from softnash_study.config.protocol import SimSettings
+from softnash_study.config.device import SimSettings
 from softnash_study.control.estimator import window_samples
 from softnash_study.devices.base import Device, DeviceInfo, TrialContext, force_bound
 from softnash_study.errors import DeviceError
