@@ -31,7 +31,7 @@ from softnash_study.config.device import SimSettings
 from softnash_study.control.estimator import window_samples
 from softnash_study.devices.base import Device, DeviceInfo, TrialContext, force_bound
 from softnash_study.errors import DeviceError
-from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
+from softnash_study.simulator.kernels import PlantArrays, advance_kernel, measure_kernel, participant_chunk_kernel
 from softnash_study.simulator.participant import (
     OperatorTrial,
     ParticipantParams,
@@ -147,6 +147,18 @@ class SimWorld:
                        self.xu, self.human_force_hist[k])
 
     # ------------------------------------------------------------------ chunks
+    def kernel_arrays(self) -> PlantArrays:
+        """This world's buffers for the compiled step loop (:func:`~softnash_study.simulator.kernels.run_steps`)."""
+        return PlantArrays(F_ol=self.F_ol, noise=self._noise, noisy=self._noisy, q=self.sensor.quantization_m,
+                           xu=self.xu, m=self._m, state=self.state, env=self.env, any_env=self.any_env,
+                           K_co=self.K_co, AB=self.AB, hist=self.human_force_hist)
+
+    def chunk_at(self, k: int) -> tuple[int, int]:
+        """``(start, end)``: the participant chunk holding step ``k``, computed first if needed (in order)."""
+        if k - self._chunk_start >= self.chunk:
+            self._start_chunk(k)
+        return self._chunk_start, self._chunk_start + self.chunk
+
     def _start_chunk(self, k: int) -> None:
         """The participant's open-loop force for steps k .. k+L-1 from the history at least D steps back."""
         L = min(self.chunk, self.n - k)

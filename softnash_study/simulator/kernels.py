@@ -15,6 +15,7 @@ Equations (per batch member ``b``; see devices/sim.py)::
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -68,20 +69,52 @@ def advance_kernel(F, F_ol, env, k, deviating, K_co, AB, xu, hist_row):
 
 
 
-@njit(cache=True, nogil=True)
-def run_steps(k0, k1, c_chunk, c_start, F_ol, w_start, noise, noisy, q, xu, m, state, G_s, fade, max_force, max_f2,
-              max_v2, k_uh, F, fc, uh, step_flags, fault, base_flags, env, any_env, K_co, AB, hist, force, force_cmd,
-              flags, target, sums, pmode, target_velocity, po, pc):
-    """Steps ``k0 .. k1-1`` of a batch (within one servo chunk and one participant chunk).
+class PlantArrays(NamedTuple):
+    """A :class:`~softnash_study.devices.sim.SimWorld`'s arrays, as the compiled step loop takes them (views:
+    the loop advances ``xu`` and fills ``m``, ``state`` and ``hist`` in place)."""
 
-    ``sums`` (B, 3) accumulates, from the samples as recorded, ``sum ||p - q||^2``,
-    ``sum max(0, -F . p')`` and ``sum ||F||`` (the metrics of the simulator's summary table).
+    F_ol: np.ndarray  # (L, B, 3) the participant's open-loop force of the current chunk, from step w_start
+    noise: np.ndarray  # (L, B, 6) the sensor noise of the current chunk
+    noisy: bool
+    q: float  # position quantisation step, m (0: none)
+    xu: np.ndarray  # (B, 9) [x; u]
+    m: np.ndarray  # (B, 6) this step's measurement
+    state: np.ndarray  # (N, B, 6) recorded measurement [p, p']
+    env: np.ndarray  # (B, N) deviation envelope e[k]
+    any_env: np.ndarray  # (N,) bool
+    K_co: np.ndarray  # (B, 3, 6)
+    AB: np.ndarray  # (B, 6, 9)
+    hist: np.ndarray  # (N, B, 3) the participant's force
+
+
+class Recording(NamedTuple):
+    """What the study simulator records beyond the plant's history, and the summary sums."""
+
+    force: np.ndarray  # (N, B, 3) force sent
+    force_cmd: np.ndarray  # (N, B, 3) controller output
+    flags: np.ndarray  # (N, B) uint8
+    target: np.ndarray  # (B, N, 3)
+    sums: np.ndarray  # (B, 3): sum ||p - q||^2, sum max(0, -F . p'), sum ||F||
+
+
+@njit(cache=True, nogil=True)
+def run_steps(k0, k1, c_start, w_start, servo, plant, rec):
+    """Steps ``k0 .. k1-1`` of a batch (within one servo chunk starting at ``c_start`` and one
+    participant chunk starting at ``w_start``): measure, servo step, record, advance.
+
+    ``servo`` is a :class:`~softnash_study.servo.kernel.ServoArrays`, ``plant`` a :class:`PlantArrays`,
+    ``rec`` a :class:`Recording`; ``rec.sums`` (B, 3) accumulates, from the samples as recorded,
+    ``sum ||p - q||^2``, ``sum max(0, -F . p')`` and ``sum ||F||`` (the simulator's summary table).
     """
+    F, fc = servo.F, servo.fc
+    force, force_cmd, flags, target, sums = rec.force, rec.force_cmd, rec.flags, rec.target, rec.sums
+    state = plant.state
     any_fault = False
     for k in range(k0, k1):
-        measure_kernel(xu, noise[k - w_start], noisy, q, m, state[k])
-        if servo_kernel(m, G_s, c_chunk[k - c_start], fade[k], max_force, max_f2, max_v2, k_uh, False, F, fc, uh,
-                        step_flags, fault, pmode, target, target_velocity, k, po, pc):
+        measure_kernel(plant.xu, plant.noise[k - w_start], plant.noisy, plant.q, plant.m, state[k])
+        if servo_kernel(plant.m, servo.G_s, servo.c[k - c_start], servo.fade[k], servo.max_force, servo.max_f2,
+                        servo.max_v2, servo.k_uh, False, F, fc, servo.uh, servo.flags, servo.fault, servo.pmode,
+                        servo.q, servo.qd, k, servo.po, servo.pc):
             any_fault = True
         for b in range(F.shape[0]):
             e2 = 0.0
@@ -95,14 +128,14 @@ def run_steps(k0, k1, c_chunk, c_start, F_ol, w_start, noise, noisy, q, xu, m, s
                 fr = float(force[k, b, i])
                 fv += fr * float(state[k, b, 3 + i])
                 f2 += fr * fr
-            flags[k, b] = base_flags[k] | step_flags[b]
+            flags[k, b] = servo.base_flags[k] | servo.flags[b]
             sums[b, 0] += e2
             if fv < 0.0:
                 sums[b, 1] -= fv
             sums[b, 2] += math.sqrt(f2)
-        advance_kernel(F, F_ol[k - w_start], env, k, any_env[k], K_co, AB, xu, hist[k])
+        advance_kernel(F, plant.F_ol[k - w_start], plant.env, k, plant.any_env[k], plant.K_co, plant.AB, plant.xu,
+                       plant.hist[k])
     return any_fault
-
 
 
 @njit(cache=True, nogil=True)
