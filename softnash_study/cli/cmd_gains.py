@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-
-import numpy as np
 from typing import Annotated
 
 import typer
@@ -56,7 +54,7 @@ def _release_table(g):
 
     r0 = g.modes[0].release
     t = Table(title=f"released stylus, worst case: device damping 0 (the protocol models "
-                    f"{' '.join(f'{b:g}' for b in np.unique(g.model.damping))} N s/m), velocity from the SDK's "
+                    f"{' '.join(f'{b:g}' for b in sorted(set(g.model.damping.tolist())))} N s/m), velocity from the SDK's "
                     f"{r0.window_s * 1e3:g} ms window ({r0.window_samples} samples)")
     for col in ("mode", "K_v - k_uh alpha(tau) N s/m (x y z)", "rho as modelled", "rho released",
                 "time constant", "device damping needed N s/m", "released"):
@@ -72,7 +70,9 @@ def _release_table(g):
 
 def _time_constant(rho: float, dt: float) -> str:
     """``T / |ln rho|``: the time the released motion takes to shrink (or grow) by a factor e."""
-    rate = np.log(rho) / dt if rho > 0 else -np.inf
+    from softnash_study.control.release import growth_rate_per_s
+
+    rate = growth_rate_per_s(rho, dt)
     if abs(rate) < 1e-6:
         return "-"
     return f"{'grows' if rate > 0 else 'decays'} x e in {1 / abs(rate):.3g} s"

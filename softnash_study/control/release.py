@@ -37,6 +37,7 @@ would only lower the margin.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -133,3 +134,9 @@ def analyse_release(mass: np.ndarray, dt: float, K_eff: np.ndarray, window_s: fl
     return ReleaseAnalysis(net_velocity_gain=net, window_s=float(window_s), window_samples=W,
                            spectral_radius=_rho(mass, np.zeros(3), dt, K_eff, W),
                            damping_needed=damping_needed(mass, dt, K_eff, W))
+
+
+def growth_rate_per_s(rho: float, dt: float) -> float:
+    """``ln(rho) / T``: the released motion grows (> 0) or shrinks (< 0) by a factor e in ``1 / |rate|``
+    seconds; ``-inf`` for ``rho = 0`` (gone in one step)."""
+    return float(np.log(rho) / dt) if rho > 0 else -math.inf
