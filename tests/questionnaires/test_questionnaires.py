@@ -5,13 +5,8 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
-import select
-import signal
-import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
@@ -455,60 +450,8 @@ print("RESULT:" + json.dumps({"values": r.values, "times": r.response_times_s, "
 """
 
 
-class PtyChild:
-    def __init__(self):
-        self.master, slave = os.openpty()
-        self.proc = subprocess.Popen([sys.executable, "-c", CHILD], stdin=slave, stdout=slave, stderr=slave,
-                                     start_new_session=True, close_fds=True)
-        os.close(slave)
-        self.buffer = b""
-
-    def expect(self, marker: bytes, timeout: float = 30.0) -> bytes:
-        deadline = time.monotonic() + timeout
-        while marker not in self.buffer:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise AssertionError(f"timed out waiting for {marker!r}; got {self.buffer[-500:]!r}")
-            ready, _, _ = select.select([self.master], [], [], left)
-            if ready:
-                try:
-                    chunk = os.read(self.master, 4096)
-                except OSError:  # EIO: the child closed the pty
-                    chunk = b""
-                if not chunk:
-                    raise AssertionError(f"pty closed before {marker!r}; got {self.buffer[-500:]!r}")
-                self.buffer += chunk
-        head, _, self.buffer = self.buffer.partition(marker)
-        return head + marker
-
-    def send(self, text: bytes) -> None:
-        os.write(self.master, text)
-
-    def finish(self) -> tuple[int, bytes]:
-        rest = b""
-        while True:
-            ready, _, _ = select.select([self.master], [], [], 30)
-            if not ready:
-                break
-            try:
-                chunk = os.read(self.master, 4096)
-            except OSError:
-                break
-            if not chunk:
-                break
-            rest += chunk
-        code = self.proc.wait(timeout=30)
-        os.close(self.master)
-        return code, self.buffer + rest
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
-
-
-def test_end_to_end_under_pty():
-    child = PtyChild()
+def test_end_to_end_under_pty(pty_spawn):
+    child = pty_spawn([sys.executable, "-c", CHILD])
     try:
         child.expect(b"Question 1 of 6")
         child.expect(b"Your answer")
@@ -526,7 +469,8 @@ def test_end_to_end_under_pty():
         child.send(b"85\n")
         child.expect(b"Enter y to accept")
         child.send(b"y\n")
-        code, rest = child.finish()
+        code = child.finish()
+        rest = child.buffer
     finally:
         child.kill()
     assert code == 0, rest
@@ -539,15 +483,16 @@ def test_end_to_end_under_pty():
 
 
 @pytest.mark.parametrize("key, reason", [(b"\x03", "Ctrl-C"), (b"\x04", "end of input")])
-def test_interrupt_under_pty(key, reason):
-    child = PtyChild()
+def test_interrupt_under_pty(key, reason, pty_spawn):
+    child = pty_spawn([sys.executable, "-c", CHILD])
     try:
         child.expect(b"Your answer")
         child.send(b"50\n")
         child.expect(b"Question 2 of 6")
         child.expect(b"Your answer")
         child.send(key)
-        code, rest = child.finish()
+        code = child.finish()
+        rest = child.buffer
     finally:
         child.kill()
     assert code == 130

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import select
 import signal
 import subprocess
 import sys
@@ -343,64 +342,7 @@ def test_piped_answers_with_bad_ones_and_end_of_input_then_resume(work):
 # --------------------------------------------------------------------------- pseudo-terminal
 
 
-class Pty:
-    """A child process on a pseudo-terminal (stdin, stdout and stderr)."""
-
-    def __init__(self, args, cwd):
-        self.master, slave = os.openpty()
-        self.proc = subprocess.Popen(args, stdin=slave, stdout=slave, stderr=slave, cwd=cwd, start_new_session=True,
-                                     close_fds=True)
-        os.close(slave)
-        self.buffer = b""
-        self.seen = b""
-
-    def expect(self, marker: bytes, timeout: float = 60.0) -> bytes:
-        deadline = time.monotonic() + timeout
-        while marker not in self.buffer:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise AssertionError(f"timed out waiting for {marker!r}; got {self.buffer[-800:]!r}")
-            ready, _, _ = select.select([self.master], [], [], left)
-            if ready:
-                try:
-                    chunk = os.read(self.master, 65536)
-                except OSError:
-                    chunk = b""
-                if not chunk:
-                    raise AssertionError(f"pty closed before {marker!r}; got {self.buffer[-800:]!r}")
-                self.buffer += chunk
-                self.seen += chunk
-        head, _, self.buffer = self.buffer.partition(marker)
-        return head + marker
-
-    def send(self, text: str) -> None:
-        os.write(self.master, text.encode())
-
-    def finish(self, timeout: float = 60.0) -> int:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            ready, _, _ = select.select([self.master], [], [], 1.0)
-            if ready:
-                try:
-                    chunk = os.read(self.master, 65536)
-                except OSError:
-                    break
-                if not chunk:
-                    break
-                self.seen += chunk
-            elif self.proc.poll() is not None:
-                break
-        code = self.proc.wait(timeout=30)
-        os.close(self.master)
-        return code
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
-
-
-def answer_at_pty(child: Pty, values, *, first_bad: str | None = None) -> None:
+def answer_at_pty(child, values, *, first_bad: str | None = None) -> None:
     for i, v in enumerate(values):
         child.expect(b"Your answer")
         if i == 0 and first_bad is not None:
@@ -414,11 +356,11 @@ def answer_at_pty(child: Pty, values, *, first_bad: str | None = None) -> None:
 MENU = b"[Enter] start, r repeat last, s skip, n note, p pause, q quit: "
 
 
-def test_session_under_a_pty_with_the_experimenter_menu(work):
+def test_session_under_a_pty_with_the_experimenter_menu(work, pty_spawn):
     """A person at the terminal: start with Enter, answer (one bad answer), add a
     note, repeat trial 1, pause and resume, run trial 2, skip trial 3 with a reason."""
     protocol = derived_protocol(work, "quick-countdown.yaml", countdown_s="0.5")
-    child = Pty([sys.executable, "-m", "softnash_study", "run", str(protocol), "--participant", "P05", "--device",
+    child = pty_spawn([sys.executable, "-m", "softnash_study", "run", str(protocol), "--participant", "P05", "--device",
                  "sim", "--data", str(work / "data")], cwd=work)
     s1, t1 = [1, 2, 3, 4, 5, 6, 7, 1, 2, 3], [5, 10, 15, 20, 25, 30]
     s1b, t1b = [4, 4, 4, 4, 4, 4, 4, 4, 4, 4], [50, 50, 55, 50, 50, 50]
