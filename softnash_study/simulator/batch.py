@@ -2,7 +2,7 @@
 
 :func:`simulate_batch` runs many trials as one batch through the same
 :class:`~softnash_study.servo.step.ServoStep` that a hardware session uses, with
-:class:`~softnash_study.devices.sim.SimWorld` as the device.  A trial gives identical
+:class:`~softnash_study.simulator.world.SimWorld` as the device.  A trial gives identical
 samples alone or inside any batch (every random stream belongs to its trial).
 """
 
@@ -18,11 +18,11 @@ from softnash_study.clock import now_iso
 from softnash_study.config.protocol import LoadedProtocol, Protocol
 from softnash_study.config.targets import generate_target
 from softnash_study.control.modes import ModeGains, StudyGains, compute_gains
-from softnash_study.devices.sim import SimWorld, chunk_length
 from softnash_study.errors import InputError
 from softnash_study.records import FLAG_DEVIATING, FLAG_FAULT, TrialRecord
 from softnash_study.servo.step import ServoStep
 from softnash_study.simulator.kernels import Recording, run_steps
+from softnash_study.simulator.world import SimWorld, chunk_length
 from softnash_study.simulator.participant import (
     ParticipantParams,
     draw_participant,

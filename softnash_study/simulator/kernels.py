@@ -70,7 +70,7 @@ def advance_kernel(F, F_ol, env, k, deviating, K_co, AB, xu, hist_row):
 
 
 class PlantArrays(NamedTuple):
-    """A :class:`~softnash_study.devices.sim.SimWorld`'s arrays, as the compiled step loop takes them (views:
+    """A :class:`~softnash_study.simulator.world.SimWorld`'s arrays, as the compiled step loop takes them (views:
     the loop advances ``xu`` and fills ``m``, ``state`` and ``hist`` in place)."""
 
     F_ol: np.ndarray  # (L, B, 3) the participant's open-loop force of the current chunk, from step w_start
