@@ -135,6 +135,18 @@ def atomic_write(path: PathLike, write: Callable[[Path], None], *, tmp: Optional
     return path
 
 
+def atomic_write_text(path: PathLike, text: str) -> Path:
+    """:func:`atomic_write` of ``text`` (UTF-8, newlines as given), creating the folder if needed."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+
+    return atomic_write(path, write)
+
+
 _HELD: dict[tuple[str, int], list] = {}
 _HELD_GUARD = threading.Lock()
 
