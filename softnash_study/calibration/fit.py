@@ -50,7 +50,8 @@ class Plan:
 
 def make_plan(loaded: LoadedProtocol, *, studies: int, participants: int, seed: int) -> Plan:
     from softnash_study.config.schedule import make_schedule
-    from softnash_study.simulator.batch import TrialSpec, participant_seed
+    from softnash_study.simulator.batch import TrialSpec
+    from softnash_study.simulator.participant import participant_seed
 
     if studies < 1:
         raise InputError(f"--studies: must be >= 1, got {studies}")
@@ -141,7 +142,7 @@ class EvalStore:
                 raise InputError(f"--out: {self.folder} holds evaluations of a different calibration "
                                  f"({', '.join(diff)} differ); choose another --out or remove that folder")
         else:
-            from softnash_study.analysis.export import atomic_write_text
+            from softnash_study.storage.atomic import atomic_write_text
 
             atomic_write_text(run, json.dumps(args, indent=1, sort_keys=True) + "\n")
         if self.path.exists():
