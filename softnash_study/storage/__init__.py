@@ -17,7 +17,8 @@ Modules, by job (each imports only those above it)::
 This package re-exports the public names; callers use ``storage.commit_trial`` etc.
 """
 
-from softnash_study.storage.atomic import lock_path, participant_lock, tmp_path
+from softnash_study.storage.atomic import lock_holder, lock_path, participant_lock, tmp_path
+from softnash_study.storage.journal import journal_path
 from softnash_study.storage.layout import ABORTED_NAME, EVENT_KINDS, Event, PlannedTrial
 from softnash_study.storage.read import ParticipantData, SessionState, StoredTrial, read_participant, session_state
 from softnash_study.storage.verify import verify_file
@@ -32,7 +33,7 @@ from softnash_study.storage.write import (
 
 __all__ = [
     "ABORTED_NAME", "EVENT_KINDS", "Event", "ParticipantData", "PlannedTrial", "SessionState", "StoredTrial",
-    "append_events", "commit_questionnaires", "commit_trial", "create_participant_file", "lock_path",
+    "append_events", "commit_questionnaires", "commit_trial", "create_participant_file", "journal_path", "lock_holder", "lock_path",
     "participant_lock", "read_participant", "retire_trial", "session_state", "tmp_path", "verify_file",
     "write_participant",
 ]

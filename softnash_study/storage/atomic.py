@@ -74,7 +74,8 @@ def participant_lock(path: PathLike, *, timeout_s: float = 0.0) -> Iterator[None
     second session of the same participant is refused at once.  Re-entrant within
     one thread.  Raises :class:`StorageError` when another process (or thread) holds
     it for longer than ``timeout_s``.  The kernel releases it when the holder dies,
-    so a crash never leaves the file locked; the lock file is removed on release.
+    so a crash never leaves the file locked; the lock file is removed on release.  The
+    lock file names its holder (:func:`lock_holder`).
     """
     path = Path(path)
     ident = (os.path.abspath(path), threading.get_ident())
@@ -115,6 +116,7 @@ def participant_lock(path: PathLike, *, timeout_s: float = 0.0) -> Iterator[None
             os.close(fd)
             continue
         break
+    _write_holder(fd)
     entry = [fd, 1]
     with _HELD_GUARD:
         _HELD[ident] = entry
@@ -127,3 +129,25 @@ def participant_lock(path: PathLike, *, timeout_s: float = 0.0) -> Iterator[None
                 del _HELD[ident]
                 _unlink_quiet(lp)
                 os.close(fd)
+
+
+def _write_holder(fd: int) -> None:
+    """Record who holds the lock (``<pid> <ISO time>``) in the lock file, for :func:`lock_holder`."""
+    from softnash_study.clock import now_iso
+
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()} {now_iso()}\n".encode(), 0)
+    except OSError:  # a full disk: the lock holds all the same, only its holder is not named
+        pass
+
+
+def lock_holder(path: PathLike) -> "tuple[int, str] | None":
+    """``(pid, 'HH:MM')`` of the process holding ``path``'s writer lock, from its lock
+    file; None when there is no lock file or it names nobody.  (The lock itself, not
+    this record, decides who may write: a stale record of a dead process may remain.)"""
+    try:
+        text = lock_path(path).read_text().split()
+        return int(text[0]), text[1][11:16]
+    except (OSError, ValueError, IndexError):
+        return None

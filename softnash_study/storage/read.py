@@ -42,6 +42,9 @@ class SessionState:
     skipped: list[int]
     next_trial: Optional[PlannedTrial]
     finished: bool
+    #: finished, and closed by a ``finish`` event after the last repeat or undone skip
+    #: (the experimenter declined to repeat a trial, or a scripted run ended)
+    closed: bool = False
 
 
 @dataclass
@@ -75,7 +78,7 @@ class StoredTrial:
                 raise InputError(f"{self.path}: trial {self.key} has no sample field {name!r} "
                                  f"(available: {', '.join(self.fields)})")
         try:
-            with h5py.File(self.path, "r") as f:
+            with _open_read(self.path) as f:
                 if self.group not in f:
                     raise StorageError(f"{self.path}: trial group {self.group} is no longer in the file "
                                        "(moved by a later commit)")
@@ -195,8 +198,10 @@ def read_participant(path: PathLike) -> ParticipantData:
 def session_state(path: PathLike, *, questionnaire_names: list[str]) -> SessionState:
     """What remains to do for a participant: see :class:`SessionState`.
 
-    Skips: the last ``skip`` or ``repeat`` event of a trial decides whether it is
-    skipped (a ``repeat`` after a ``skip`` makes it due again).
+    Skips: the last ``skip``, ``unskip`` or ``repeat`` event of a trial decides whether
+    it is skipped (a ``repeat`` or an ``unskip`` after a ``skip`` makes it due again).
+    ``closed``: finished, and a ``finish`` event comes after every ``repeat`` and
+    ``unskip``.
     """
     data = read_participant(path)
     names = list(questionnaire_names)
@@ -219,13 +224,16 @@ def session_state(path: PathLike, *, questionnaire_names: list[str]) -> SessionS
         else:
             incomplete[t.trial_index] = incomplete.get(t.trial_index, 0) + 1
     last: dict[int, str] = {}
+    closed = False
     for ev in data.events:
-        if ev.kind in ("skip", "repeat") and ev.trial_index is not None:
+        if ev.kind in ("skip", "repeat", "unskip") and ev.trial_index is not None:
             last[ev.trial_index] = ev.kind
+        if ev.kind in ("repeat", "unskip", "finish"):
+            closed = ev.kind == "finish"
     done = set(complete)
     skipped = sorted(i for i, k in last.items() if k == "skip" and i not in done and 1 <= i <= len(planned))
     nxt = next((p for p in planned if p.index not in done and p.index not in skipped), None)
     return SessionState(path=data.path, participant=data.participant, protocol_sha256=data.protocol_sha256,
                         planned=planned, complete=sorted(complete), missing_questionnaires=missing,
                         incomplete_attempts=incomplete, repeats=repeats, skipped=skipped, next_trial=nxt,
-                        finished=nxt is None and not missing)
+                        finished=nxt is None and not missing, closed=closed and nxt is None and not missing)

@@ -12,6 +12,7 @@ import h5py
 from softnash_study.errors import StorageError
 from softnash_study.records import SAMPLE_FIELDS, SCHEMA_VERSION, trial_key
 from softnash_study.storage.atomic import PathLike, _one_line
+from softnash_study.storage.journal import open_snapshot
 from softnash_study.storage.layout import (
     ABORTED_NAME, Event, HDF5_SIGNATURE, QUESTIONNAIRE_ATTRS, REQUIRED_ROOT_ATTRS, TRIAL_ATTRS, _py,
 )
@@ -27,14 +28,18 @@ def _sniff_not_hdf5(path: Path) -> bool:
 
 @contextmanager
 def _open_read(path: PathLike) -> Iterator[h5py.File]:
-    """Open a participant file read-only; any failure to open is a StorageError naming it."""
+    """Open a participant file read-only, as last committed (:func:`journal.open_snapshot`:
+    under its shared lock, never half a commit); any failure to open is a StorageError naming it."""
     path = Path(path)
     if not path.exists():
         raise StorageError(f"{path}: no such participant file")
     if path.is_dir():
         raise StorageError(f"{path}: is a folder, not a participant file")
     try:
-        f = h5py.File(path, "r")
+        snapshot = open_snapshot(path)
+        f = snapshot.__enter__()
+    except TimeoutError as exc:
+        raise StorageError(f"{path}: cannot be read now ({exc})") from None
     except (OSError, ValueError, RuntimeError) as exc:
         if _sniff_not_hdf5(path):
             raise StorageError(f"{path}: not a softnash participant file (not an HDF5 file)") from None
@@ -43,7 +48,7 @@ def _open_read(path: PathLike) -> Iterator[h5py.File]:
         yield f
     finally:
         try:
-            f.close()
+            snapshot.__exit__(None, None, None)
         except (OSError, RuntimeError):
             pass
 

@@ -7,19 +7,15 @@ with every attribute and unit, is documented in ``docs/data-format.md``.
 
 Commit scheme
 -------------
-The participant file itself is never opened for writing.  Every change is a commit::
-
-    lock   <file>.lock                     (fcntl.flock; one writer per file)
-    copy   <file>      -> <file>.tmp       (or write <file>.tmp from scratch)
-    modify <file>.tmp  with h5py, flush, close
-    fsync  <file>.tmp
-    rename <file>.tmp  -> <file>           (os.replace: atomic on POSIX)
-    fsync  the folder                      (makes the rename durable)
-
-A reader or a crash therefore sees either the file before the commit or the file
-after it, never half a trial; a stale ``<file>.tmp`` left by a crash is never read
-and is removed by the next writer.  A reader that has the old file open keeps
-reading the old (unlinked) copy.
+Writers of a file are serialised by ``<file>.lock`` (``fcntl.flock``; a session holds
+it for its whole length).  A commit changes the file in place with an undo journal
+(:mod:`~softnash_study.storage.journal`): what it adds goes after the committed end of
+the file, the few pages it changes below that end are journaled (``<file>.journal``,
+fsynced) before they are overwritten, and deleting the journal is the commit point.
+Its cost is what it adds, whatever the file's size.  A reader (under the file's
+shared lock) or a crash therefore sees either the file before the commit or after it,
+never half a trial; the next writer rolls back what a crashed commit left.  New files
+are written to ``<file>.tmp`` and renamed into place.
 
 Errors: damaged, unreadable or foreign files raise
 :class:`~softnash_study.errors.StorageError` with a one-line message naming the
@@ -30,7 +26,6 @@ match the schedule) raises :class:`~softnash_study.errors.InputError`.
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -48,9 +43,10 @@ from softnash_study.storage.checks import (
     _check_common, _check_events, _check_iso, _check_questionnaires, _check_record,
 )
 from softnash_study.storage.layout import (
-    ABORTED_NAME, ALL_FIELDS, AUTO, DEFAULT_GZIP_LEVEL, EVENT_KINDS, Event, NO_TRIAL, _chunk_rows,
-    _file_filters, _filters, _set_attrs,
+    ABORTED_NAME, ALL_FIELDS, AUTO, DEFAULT_GZIP_LEVEL, EVENT_KINDS, REQUIRED_ROOT_ATTRS, Event, NO_TRIAL,
+    _chunk_rows, _file_filters, _filters, _set_attrs, _validate_attrs,
 )
+from softnash_study.storage.journal import commit_in_place, journal_path, roll_back
 from softnash_study.storage.read import _schedule
 from softnash_study.storage.verify import _check_structure, _open_read
 
@@ -215,42 +211,51 @@ def _copy_except(src: h5py.Group, dst: h5py.Group, drop: set[str]) -> None:
 
 def _commit(path: Path, mutate: Callable[[h5py.File], None], *,
             drop: Optional[Callable[[h5py.File], list[str]]] = None) -> None:
-    """Apply ``mutate`` to a new copy of ``path`` and put the copy in place atomically.
+    """Apply ``mutate`` to the participant file atomically.  The caller holds the lock.
 
-    The copy is a byte copy of the file, modified in place.  ``drop(f)`` may name HDF5
-    paths to leave out; the copy is then rewritten object by object so that the space
-    of the dropped objects is really freed.  The caller holds the lock.
+    In place with an undo journal (:mod:`~softnash_study.storage.journal`): the cost is
+    what the commit adds, not the file's size.  ``drop(f)`` may name HDF5 paths to
+    leave out; the file is then rewritten object by object into ``<file>.tmp`` and
+    renamed over it, so that the space of the dropped objects is really freed.
     """
+    try:
+        _unlink_quiet(tmp_path(path))  # a stale copy of a crashed rewrite or creation: never read
+        roll_back(path)  # what a writer that died inside a commit left
+        with _open_read(path) as f:
+            _check_structure(f, path, deep=False)
+            dropped = {"/" + d.lstrip("/") for d in drop(f)} if drop is not None else set()
+    except OSError as exc:
+        if isinstance(exc, StorageError):
+            raise
+        raise StorageError(f"{path}: cannot roll back an interrupted commit ({_one_line(exc)})") from None
+
+    def apply(f: h5py.File) -> None:
+        mutate(f)
+        f.attrs["modified"] = now_iso()
+
+    try:
+        if dropped:
+            _rewrite_without(path, apply, dropped)
+        else:
+            commit_in_place(path, apply)
+    except (InputError, StorageError):
+        raise
+    except (OSError, ValueError, RuntimeError, KeyError, TypeError) as exc:
+        raise StorageError(f"{path}: commit failed, the file is unchanged ({_one_line(exc)})") from None
+
+
+def _rewrite_without(path: Path, apply: Callable[[h5py.File], None], dropped: set[str]) -> None:
     tmp = tmp_path(path)
     _unlink_quiet(tmp)  # stale copy of a crashed commit (we hold the lock: nobody else writes it)
-    with _open_read(path) as f:
-        _check_structure(f, path, deep=False)
-        dropped = {"/" + d.lstrip("/") for d in drop(f)} if drop is not None else set()
     try:
-        try:
-            if dropped:
-                with h5py.File(path, "r") as src, h5py.File(tmp, "w") as dst:
-                    for k, v in src.attrs.items():
-                        dst.attrs[k] = v
-                    _copy_except(src, dst, dropped)
-                    mutate(dst)
-                    dst.attrs["modified"] = now_iso()
-                    dst.flush()
-            else:
-                shutil.copyfile(path, tmp)
-                with h5py.File(tmp, "r+") as dst:
-                    mutate(dst)
-                    dst.attrs["modified"] = now_iso()
-                    dst.flush()
-            _fsync_file(tmp)
-        except (InputError, StorageError):
-            raise
-        except (OSError, ValueError, RuntimeError, KeyError, TypeError) as exc:
-            raise StorageError(f"{path}: commit failed, the file is unchanged ({_one_line(exc)})") from None
-        try:
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise StorageError(f"{path}: commit failed, the file is unchanged ({_one_line(exc)})") from None
+        with h5py.File(path, "r") as src, h5py.File(tmp, "w") as dst:
+            for k, v in src.attrs.items():
+                dst.attrs[k] = v
+            _copy_except(src, dst, dropped)
+            apply(dst)
+            dst.flush()
+        _fsync_file(tmp)
+        os.replace(tmp, path)
     except BaseException:
         _unlink_quiet(tmp)
         raise
@@ -275,6 +280,7 @@ def _write_new(path: Path, fill: Callable[[h5py.File], None], *, overwrite: bool
                     fill(f)
                     f.flush()
                 _fsync_file(tmp)
+                _unlink_quiet(journal_path(path))  # a journal of a file replaced (or deleted) must not touch this one
                 os.replace(tmp, path)
             except (InputError, StorageError):
                 raise
@@ -292,9 +298,10 @@ def _write_new(path: Path, fill: Callable[[h5py.File], None], *, overwrite: bool
 def create_participant_file(path: PathLike, *, participant: str, loaded_protocol: Any,
                             schedule_trials: list[tuple[str, int]], schedule_meta: dict[str, Any],
                             simulated: bool, device: dict[str, Any], compression: Optional[str] = "gzip",
-                            compression_level: Optional[int] = None) -> None:
+                            compression_level: Optional[int] = None, attrs: Optional[dict[str, Any]] = None) -> None:
     """Create an empty participant file (root attributes, /protocol, /schedule, /events).
 
+    ``attrs``: more root attributes (e.g. ``blind``), not the layout's own.
     ``compression`` (and ``compression_level``) are recorded in the file and used by
     later commits called with ``compression="auto"``.  Refuses to overwrite an
     existing file (:class:`InputError` naming it).
@@ -303,11 +310,15 @@ def create_participant_file(path: PathLike, *, participant: str, loaded_protocol
     schedule = _check_common(participant=participant, loaded_protocol=loaded_protocol, schedule_trials=schedule_trials,
                              schedule_meta=schedule_meta, simulated=simulated, device=device)
     _filters(compression, compression_level)
-    _write_new(path, lambda f: _write_root(f, participant=participant, loaded_protocol=loaded_protocol,
-                                           schedule=schedule, schedule_meta=schedule_meta or {},
-                                           simulated=bool(simulated), device=device or {},
-                                           compression=compression, level=compression_level),
-               overwrite=False)
+    extra = _validate_attrs(attrs, what="attrs", reserved=REQUIRED_ROOT_ATTRS + ("modified", "simulated", "study"))
+
+    def fill(f: h5py.File) -> None:
+        _write_root(f, participant=participant, loaded_protocol=loaded_protocol, schedule=schedule,
+                    schedule_meta=schedule_meta or {}, simulated=bool(simulated), device=device or {},
+                    compression=compression, level=compression_level)
+        _set_attrs(f, extra, what="attrs")
+
+    _write_new(path, fill, overwrite=False)
 
 
 def _require_file(path: Path) -> None:
@@ -318,8 +329,8 @@ def _require_file(path: Path) -> None:
 def commit_trial(path: PathLike, record: TrialRecord, *,
                  questionnaires: Optional[dict[str, QuestionnaireResult]] = None,
                  keep_previous_attempt: bool = True, compression: Optional[str] = AUTO,
-                 compression_level: Optional[int] = None) -> None:
-    """Commit one trial (and optionally its questionnaires) atomically.
+                 compression_level: Optional[int] = None, events: Optional[list[Event]] = None) -> None:
+    """Commit one trial (and optionally its questionnaires and events) atomically.
 
     The record must match its schedule row (index, mode, seed).  A complete trial
     with the same key already stored raises :class:`StorageError` (a trial is never
@@ -330,6 +341,7 @@ def commit_trial(path: PathLike, record: TrialRecord, *,
     path = Path(path)
     arrays = _check_record(record)
     qs = _check_questionnaires(questionnaires, what="questionnaires")
+    evs = _check_events(events or [])
     if compression != AUTO:
         _filters(compression, compression_level)
     _require_file(path)
@@ -345,18 +357,21 @@ def commit_trial(path: PathLike, record: TrialRecord, *,
             filters = _file_filters(f, compression, compression_level)
             _store_trial(f, record, arrays, qs, keep_previous_attempt=keep_previous_attempt, filters=filters,
                          path=path)
+            _append_events(f, evs)
 
         _commit(path, mutate, drop=drop)
 
 
-def commit_questionnaires(path: PathLike, trial_key: str, results: dict[str, QuestionnaireResult]) -> None:
-    """Add questionnaires to a stored trial atomically (e.g. finished on resume).
+def commit_questionnaires(path: PathLike, trial_key: str, results: dict[str, QuestionnaireResult], *,
+                          events: Optional[list[Event]] = None) -> None:
+    """Add questionnaires (and optionally events) to a stored trial atomically (e.g. finished on resume).
 
     An incomplete questionnaire of the same name is replaced; a complete one raises
     :class:`StorageError`.
     """
     path = Path(path)
     qs = _check_questionnaires(results, what="results")
+    evs = _check_events(events or [])
     if not qs:
         raise InputError("results must hold at least one questionnaire")
     if not isinstance(trial_key, str) or "/" in trial_key:
@@ -369,6 +384,7 @@ def commit_questionnaires(path: PathLike, trial_key: str, results: dict[str, Que
                 raise InputError(f"{path}: no trial {trial_key} to add questionnaires to")
             for q in qs.values():
                 _write_questionnaire(f["trials"][trial_key], q)
+            _append_events(f, evs)
 
         _commit(path, mutate)
 

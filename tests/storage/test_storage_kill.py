@@ -30,7 +30,7 @@ T0 = "2025-03-04T10:00:00+00:00"
 N_TRIALS = 12
 N_SAMPLES = 200
 MIN_KILLS = 20
-MIN_INSIDE = 3  # kills that left a stale <file>.tmp: the child died between copy and rename
+MIN_INSIDE = 3  # kills that left a commit's journal (or a creation's <file>.tmp): the child died inside a commit
 SEED = 20250304
 
 
@@ -115,8 +115,9 @@ def child(path: Path, n: int) -> None:
 # --------------------------------------------------------------------------- parent
 
 
-def run_child(path: Path, delay_s: float | None) -> tuple[list[str], bool]:
-    """Run the child; SIGKILL it ``delay_s`` after it reports ready (None: let it finish)."""
+def run_child(path: Path, delay_s: float | None, marker: str = "ready") -> tuple[list[str], bool]:
+    """Run the child; SIGKILL it ``delay_s`` after it prints ``marker`` ("ready": it has
+    started; "created": the file exists and the commits begin; None: let it finish)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen([sys.executable, __file__, "child", str(path), str(N_TRIALS)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
@@ -126,7 +127,9 @@ def run_child(path: Path, delay_s: float | None) -> tuple[list[str], bool]:
     def read() -> None:
         for line in proc.stdout:
             lines.append(line.strip())
-            ready.set()
+            if line.strip() == marker:
+                ready.set()
+        ready.set()
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
@@ -211,9 +214,11 @@ def test_sigkill_at_random_moments_loses_no_commit(tmp_path):
         printed: list[str] = []
         for _ in range(200):
             delay = rng.uniform(0.0, 0.5) if more() else None
-            lines, killed = run_child(path, delay)
+            # a quarter of the kills count from the start (file creation included), the others
+            # from the first commit (on a loaded machine the start alone can take longer than 0.5 s)
+            lines, killed = run_child(path, delay, "ready" if rng.random() < 0.25 else "created")
             kills += killed
-            mid_commit += killed and storage.tmp_path(path).exists()
+            mid_commit += killed and (storage.journal_path(path).exists() or storage.tmp_path(path).exists())
             printed += lines
             check_intact(path, printed)
             if "done" in lines:
@@ -226,9 +231,9 @@ def test_sigkill_at_random_moments_loses_no_commit(tmp_path):
         assert [t.trial_index for t in data.trials] == list(range(1, N_TRIALS + 1))
         assert all(t.complete and t.questionnaires["soas"] == expected_q(t.trial_index) for t in data.trials)
         assert sorted(a.trial_index for a in data.aborted) == [i for i in range(1, N_TRIALS + 1) if i % 3 == 0]
-        assert not storage.tmp_path(path).exists()
+        assert not storage.tmp_path(path).exists() and not storage.journal_path(path).exists()
     assert kills >= MIN_KILLS and mid_commit >= MIN_INSIDE, (kills, mid_commit)
-    print(f"{kills} kills ({mid_commit} inside a commit, leaving a stale .tmp) over {participant} participant files in {time.monotonic() - t_start:.1f} s")
+    print(f"{kills} kills ({mid_commit} inside a commit, leaving its journal) over {participant} participant files in {time.monotonic() - t_start:.1f} s")
 
 
 if __name__ == "__main__" and len(sys.argv) == 4 and sys.argv[1] == "child":
