@@ -108,7 +108,8 @@ class Tally:
 
 def run_once(cmd, cwd, signum, delay_from_start: float | None, delay_from_work: float | None):
     """Run the session; send ``signum`` after the delay (from spawn, or from the line that
-    says the session has opened its device).  Returns (returncode, stderr, in_trial)."""
+    says this run's first trial starts: loading the modules and opening the device take
+    seconds on a loaded machine).  Returns (returncode, stderr, in_trial)."""
     proc = subprocess.Popen(cmd, cwd=cwd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     lines: list[str] = []
@@ -117,7 +118,7 @@ def run_once(cmd, cwd, signum, delay_from_start: float | None, delay_from_work: 
     def read():
         for line in proc.stderr:
             lines.append(line)
-            if "] device:" in line:
+            if re.search(r"\] trial \d+/\d+:", line):  # the first trial of this run starts
                 started.set()
         started.set()
 
@@ -174,7 +175,7 @@ def run_participant(index: int, work: Path, protocol: Path, answers: Path, tally
     data = work / "data"
     path = data / f"{pid}.h5"
     cmd = [sys.executable, "-m", "softnash_study", "run", str(protocol), "--participant", pid, "--device", "sim",
-           "--answers", str(answers), "--data", str(data), "--realtime", "--no-display"]
+           "--answers", str(answers), "--data", str(data), "--realtime", "--no-display", "--pilot"]
     seen: dict[str, str] = {}
     incomplete_seen: dict[str, str] = {}
     kills = 0
