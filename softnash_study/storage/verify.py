@@ -11,8 +11,8 @@ import h5py
 
 from softnash_study.errors import StorageError
 from softnash_study.records import SAMPLE_FIELDS, SCHEMA_VERSION, trial_key
-from softnash_study.storage.atomic import PathLike, _one_line
-from softnash_study.storage.journal import open_snapshot
+from softnash_study.storage.atomic import PathLike, _one_line, participant_lock
+from softnash_study.storage.journal import journal_path, open_snapshot, roll_back
 from softnash_study.storage.layout import (
     ABORTED_NAME, Event, HDF5_SIGNATURE, QUESTIONNAIRE_ATTRS, REQUIRED_ROOT_ATTRS, TRIAL_ATTRS, _py,
 )
@@ -26,6 +26,20 @@ def _sniff_not_hdf5(path: Path) -> bool:
         return False
 
 
+def _heal(path: Path) -> None:
+    """Roll back a commit whose writer died inside it, when no writer holds the file now,
+    so that other tools (HDFView, R) read the committed file too.  Without write access,
+    or while a writer holds the lock (it rolls back itself), the file is read through the
+    journal instead (:func:`journal.open_snapshot`) and nothing is written."""
+    if not journal_path(path).exists():
+        return
+    try:
+        with participant_lock(path, timeout_s=0.0):
+            roll_back(path)
+    except OSError:  # StorageError (a writer holds the lock), no permission, a read-only disk
+        pass
+
+
 @contextmanager
 def _open_read(path: PathLike) -> Iterator[h5py.File]:
     """Open a participant file read-only, as last committed (:func:`journal.open_snapshot`:
@@ -35,6 +49,7 @@ def _open_read(path: PathLike) -> Iterator[h5py.File]:
         raise StorageError(f"{path}: no such participant file")
     if path.is_dir():
         raise StorageError(f"{path}: is a folder, not a participant file")
+    _heal(path)
     try:
         snapshot = open_snapshot(path)
         f = snapshot.__enter__()

@@ -115,9 +115,10 @@ def test_a_commit_dying_at_any_step_leaves_the_file_as_before(tmp_path, monkeypa
     with pytest.raises(Died):
         storage.commit_trial(path, record(2, *plan[1]))
     monkeypatch.undo()
-    # a reader sees the committed state (without writing anything) ...
+    # a reader sees the committed state (and, no writer holding the lock, rolls the file back) ...
     d = storage.read_participant(path)
     assert [t.trial_index for t in d.trials] == [1]
+    assert path.read_bytes() == before  # other tools (raw h5py) read the committed file now
     assert storage.verify_file(path) == []
     # ... and the next writer rolls the file back byte for byte, then commits
     with storage.participant_lock(path):
