@@ -10,6 +10,7 @@ Modules, by job (each imports only those above it)::
     layout   names, required attributes, compression, attribute values; Event, PlannedTrial
     checks   validation of what a caller asks to write
     verify   opening for reading, structure checks (verify_file)
+    procedure  practice trials (/practice) and participant information (/participant)
     read     read_participant, session_state (the resume rules)
     write    create_participant_file, commit_trial, commit_questionnaires, append_events,
              retire_trial, write_participant
@@ -19,6 +20,9 @@ This package re-exports the public names; callers use ``storage.commit_trial`` e
 
 from softnash_study.storage.atomic import lock_path, participant_lock, tmp_path
 from softnash_study.storage.layout import ABORTED_NAME, EVENT_KINDS, Event, PlannedTrial
+from softnash_study.storage.procedure import (
+    ParticipantInfo, PracticeSlot, PracticeState, commit_practice, commit_practice_questionnaires, practice_state,
+)
 from softnash_study.storage.read import ParticipantData, SessionState, StoredTrial, read_participant, session_state
 from softnash_study.storage.verify import verify_file
 from softnash_study.storage.write import (
@@ -31,7 +35,8 @@ from softnash_study.storage.write import (
 )
 
 __all__ = [
-    "ABORTED_NAME", "EVENT_KINDS", "Event", "ParticipantData", "PlannedTrial", "SessionState", "StoredTrial",
+    "ABORTED_NAME", "EVENT_KINDS", "Event", "ParticipantData", "ParticipantInfo", "PracticeSlot", "PracticeState",
+    "commit_practice", "commit_practice_questionnaires", "practice_state", "PlannedTrial", "SessionState", "StoredTrial",
     "append_events", "commit_questionnaires", "commit_trial", "create_participant_file", "lock_path",
     "participant_lock", "read_participant", "retire_trial", "session_state", "tmp_path", "verify_file",
     "write_participant",
