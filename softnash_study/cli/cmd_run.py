@@ -34,6 +34,11 @@ def run(
     lsl_wait: Annotated[bool, typer.Option("--lsl-wait/--no-lsl-wait",
                                            help="Wait for the protocol's lsl.record streams before the first trial "
                                                 "and refuse without them.")] = True,
+    info: Annotated[Optional[Path], typer.Option("--info", help="Participant information form answers (YAML "
+                                                                "field: value) instead of asking at the terminal.")] = None,
+    skip_familiarization: Annotated[bool, typer.Option("--skip-familiarization",
+                                                       help="Go straight to the measured trials (logged in the "
+                                                            "file's /events).")] = False,
 ) -> None:
     """Run a participant's scheduled trials with questionnaires after each; resumes an interrupted session."""
     import math
@@ -45,7 +50,7 @@ def run(
     res = run_session(SessionOptions(protocol=protocol, participant=participant, schedule=schedule, device=device,
                                      data_dir=data, answers=answers, realtime=realtime, display=display,
                                      fullscreen=fullscreen, screen=screen, blind=blind, lsl=lsl,
-                                     lsl_wait=lsl_wait), ui)
+                                     lsl_wait=lsl_wait, info=info, skip_familiarization=skip_familiarization), ui)
     if res.trials:
         from rich.console import Console
         from rich.table import Table

@@ -23,7 +23,6 @@ far are saved as an incomplete trial, exit 4 with the SDK's message.
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -31,11 +30,13 @@ from typing import Optional
 from softnash_study.clock import now_iso
 from softnash_study.config.protocol import LoadedProtocol, load_protocol
 from softnash_study.control.modes import compute_gains
-from softnash_study.errors import DeviceError, InputError, SessionInterrupted, TrialAborted
+from softnash_study.errors import InputError, SessionInterrupted
 from softnash_study.records import QuestionnaireResult, TrialRecord
+from softnash_study.session.breaks import break_after_trial
 from softnash_study.session.menu import between_trials
+from softnash_study.session.ondevice import TrialEnv, error_of, run_on_device
 from softnash_study.session.resume import check_resume, participant_path, resolve_schedule
-from softnash_study.session.ui import SessionUI, countdown, keyboard_interrupt, sigint_to_flag
+from softnash_study.session.ui import SessionUI, keyboard_interrupt, sigint_to_flag
 
 
 @dataclass
@@ -55,6 +56,8 @@ class SessionOptions:
     blind: bool = False  # hide mode names from the console (double-blind); the file records them
     lsl: Optional[bool] = None  # None: the protocol's lsl block decides (docs/lsl.md)
     lsl_wait: bool = True  # wait for (and require) the protocol's lsl.record streams
+    info: Optional[Path] = None  # participant information from a file instead of the terminal
+    skip_familiarization: bool = False  # go straight to the measured trials (logged in /events)
 
 
 @dataclass
@@ -125,12 +128,9 @@ def _check_stop(stop, where: str) -> None:
 
 def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
     from softnash_study import storage
-    from softnash_study.config.targets import generate_target
-    from softnash_study.devices.sim import chunk_length
     from softnash_study.questionnaires import ScriptedAnswers, load_questionnaires
-    from softnash_study.servo.trial import run_trial
-    from softnash_study.simulator.batch import TrialContext, participant_seed
-    from softnash_study.simulator.participant import draw_participant, prepare_operator_trial
+    from softnash_study.simulator.batch import participant_seed
+    from softnash_study.simulator.participant import draw_participant
 
     pid = opts.participant
     path = participant_path(opts.data_dir, pid)
@@ -161,8 +161,8 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                              "trials complete); nothing was changed")
         planned = [(t.mode, t.seed) for t in state.planned]
         check_resume(path, pid, loaded, opts.schedule, backend, planned)
-        refuse_active_modes(gains, p, [t.mode for t in state.planned if t.index not in state.complete],
-                            hardware=hardware, ui=ui)
+        refuse_active_modes(gains, p, [t.mode for t in state.planned if t.index not in state.complete]
+                            + [m for m, _, _ in _practice_plan(p, pid, planned)], hardware=hardware, ui=ui)
         ui.experimenter(f"resuming {pid}: {len(state.complete)} of {len(planned)} trials complete")
         storage.append_events(path, [storage.Event(now_iso(), "resume_session", None, f"device {backend}")])
         to_run = [t.index for t in state.planned if t.index not in state.complete]
@@ -172,7 +172,8 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
         planned, meta = resolve_schedule(loaded, pid, opts.schedule, opts.schedules_dir, ui.experimenter,
                                          blind=ui.blind)
         to_run, to_ask = list(range(1, len(planned) + 1)), []
-        refuse_active_modes(gains, p, [mode for mode, _ in planned], hardware=hardware, ui=ui)
+        practice_modes = [m for m, _, _ in _practice_plan(p, pid, planned)]
+        refuse_active_modes(gains, p, [mode for mode, _ in planned] + practice_modes, hardware=hardware, ui=ui)
         # the file is created only once the device and the display are open: a session that cannot
         # start leaves nothing behind
         new_file = meta
@@ -186,6 +187,7 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
         for idx in sorted(set(to_run) | set(to_ask)):
             answers.for_trial(idx)
     result = SessionResult(path=path, participant=pid)
+    participant_info = _procedure_start(opts, p, ui, pid=pid, new=new_file is not None, scripted=answers is not None)
 
     def administer(trial_index: int, names: list[str]) -> dict[str, QuestionnaireResult]:
         """Scripted answers (committed by the caller), or the questionnaires at the terminal."""
@@ -249,10 +251,14 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
             if new_file is not None:
                 storage.create_participant_file(path, participant=pid, loaded_protocol=loaded, schedule_trials=planned,
                                                 schedule_meta=new_file, simulated=simulated,
-                                                device={"backend": backend})
+                                                device={"backend": backend}, participant_info=participant_info,
+                                                practice_plan=_practice_plan(p, pid, planned))
                 ui.experimenter(f"new session {pid}: {path}")
             ui.experimenter(f"device: {info.model} ({info.backend}), force limit {p.safety.max_force_N:g} N, "
                             f"{'real time' if realtime else 'as fast as possible'}")
+            env = TrialEnv(device=device, protocol=p, gains=gains, params=params, display=display, ui=ui, stop=stop,
+                           realtime=realtime, countdown=realtime or interactive, backend=backend, simulated=simulated)
+            _familiarization(env, path, opts, interactive=interactive, questionnaires=questionnaires, answers=answers)
             last_done: Optional[int] = None
             while True:
                 state = storage.session_state(path, questionnaire_names=qnames)
@@ -267,81 +273,47 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                                                  "trials; run the same command to resume")
                     if action == "again":
                         continue
-                mg = gains.mode(nxt.mode)
-                n = p.trial.n_samples
-                target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt,
-                                         seed=nxt.seed)
-                op = None if params is None else prepare_operator_trial(protocol=p, params=params, mode=mg,
-                                                                         target=target, trial_seed=nxt.seed)
-                # every backend is briefed (the Omega.6 re-enables forces dropped by its watchdog between trials)
-                device.prepare_trial(TrialContext(operator=op, target=target.position, n_samples=n, chunk=chunk_length(p)))
                 ui.experimenter(f"trial {nxt.index}/{len(planned)}: {'mode hidden' if ui.blind else 'mode ' + nxt.mode} (seed {nxt.seed})")
                 ui.participant(f"\nTrial {nxt.index} of {len(planned)}. Keep the cursor on the target as closely as you "
                                "can, moving naturally. It lasts "
                                f"{p.trial.duration_s:g} seconds.")
-                cd_s = p.trial.countdown_s if realtime or interactive else 0.0
-                streams.marker("countdown", trial=nxt.index, seconds=cd_s)
-                countdown(ui, display, cd_s, stop)
-                _check_stop(stop, f"before trial {nxt.index} (nothing of it was recorded)")
+                # every backend is briefed (the Omega.6 re-enables forces dropped by its watchdog between trials);
+                # Ctrl-C sets the flag (as everywhere in the session): the servo loop sends zero force at the
+                # next step, and a second Ctrl-C cannot abort the commit of the samples (the questionnaires,
+                # below, are interruptible and stay open for the resume).
+                outcome = run_on_device(env, protocol=p, mode=nxt.mode, index=nxt.index, seed=nxt.seed,
+                                        label=f"trial {nxt.index} {ui.mode(nxt.mode)}", where=f"trial {nxt.index}",
+                                        streams=streams)
+                rec = outcome.record
                 if display is not None:
-                    display.show_tracking()
-                stop.clear()
-                # Ctrl-C sets the flag (as everywhere in the session): the servo loop sends zero
-                # force at the next step, and a second Ctrl-C cannot abort the commit of the
-                # samples (the questionnaires, below, are interruptible and stay open for the resume).
-                stream = streams.trial(device, n_samples=n, trial=nxt.index, mode=nxt.mode, seed=nxt.seed)
-                with sigint_to_flag(stop):
-                    with ui.trial_progress(p.trial.duration_s, f"trial {nxt.index} {ui.mode(nxt.mode)}") as upd:
-                        outcome = run_trial(device=device, protocol=p, mode=mg, target=target, trial_index=nxt.index,
-                                            seed=nxt.seed, realtime=realtime, stop=stop,
-                                            on_progress=lambda k, e, f: upd(k * p.trial.dt, e * 1e3, f),
-                                            publish=None if display is None else display.publish, stream=stream)
-                    if outcome.error is not None:
-                        # a device error: zero force and release the device before anything else
-                        with contextlib.suppress(DeviceError):
-                            device.close()
-                    rec = outcome.record
-                    streams.finish_trial(rec)
-                    rec.attrs["device_backend"] = backend
-                    rec.attrs["simulated"] = simulated
-                    rec.attrs["released_stylus_grows"] = bool(mg.release.grows)  # the worst case of `gains`
-                    rec.attrs["allow_active_modes"] = bool(p.safety.allow_active_modes)
-                    if display is not None:
-                        display.show_message("Trial complete" if rec.complete else "Trial stopped")
-                    rms, conf = _metrics_line(rec)
-                    timing = f"{rec.attrs.get('timing_period_p50_us', float('nan')):.0f}/" \
-                             f"{rec.attrs.get('timing_period_p99_us', float('nan')):.0f}/" \
-                             f"{rec.attrs.get('timing_period_max_us', float('nan')):.0f} us, " \
-                             f"late {rec.attrs.get('timing_late_count', 0)}"
-                    summary = TrialSummary(nxt.index, nxt.mode, rec.complete, rms, conf, timing)
-                    result.trials.append(summary)
-                    if not rec.complete:
-                        storage.commit_trial(path, rec)
-                        reason = rec.attrs.get("abort_reason", "")
-                        ui.record_event(path, "abort", nxt.index, reason)
-                        ui.experimenter(f"trial {nxt.index} {ui.mode(nxt.mode)} stopped after {rec.n_samples} samples: {reason}; "
-                                        "saved as incomplete")
-                        if outcome.error is not None:
-                            raise DeviceError(f"{outcome.error} (forces zeroed, device closed, trial {nxt.index} saved "
-                                              "as incomplete; fix the device and run the same command to resume)")
-                        if stop.is_set():
-                            raise SessionInterrupted(f"interrupted during trial {nxt.index}: forces zeroed, trial saved "
-                                                     "as incomplete; run the same command to resume")
-                        raise TrialAborted(f"trial {nxt.index} aborted: {reason}; forces zeroed, trial saved as "
-                                           "incomplete; run the same command to resume")
-                    ui.experimenter(f"trial {nxt.index} {ui.mode(nxt.mode)} done: RMS {rms:.2f} mm, conflict {conf:.3f} J; "
-                                    f"period p50/p99/max {timing}")
-                    if answers is not None:
-                        qs = administer(nxt.index, qnames)
-                        storage.commit_trial(path, rec, questionnaires=qs)
-                    else:
-                        storage.commit_trial(path, rec)
-                    if stop.is_set() and not storage.session_state(path, questionnaire_names=qnames).finished:
-                        # Ctrl-C after the last step or during the commit
-                        raise SessionInterrupted(f"interrupted after trial {nxt.index}: the trial is saved as complete"
-                                                 + ("" if answers is not None or not qnames else
-                                                    "; its questionnaires come first on resume")
-                                                 + "; run the same command to resume")
+                    display.show_message("Trial complete" if rec.complete else "Trial stopped")
+                rms, conf = _metrics_line(rec)
+                timing = f"{rec.attrs.get('timing_period_p50_us', float('nan')):.0f}/" \
+                         f"{rec.attrs.get('timing_period_p99_us', float('nan')):.0f}/" \
+                         f"{rec.attrs.get('timing_period_max_us', float('nan')):.0f} us, " \
+                         f"late {rec.attrs.get('timing_late_count', 0)}"
+                summary = TrialSummary(nxt.index, nxt.mode, rec.complete, rms, conf, timing)
+                result.trials.append(summary)
+                if not rec.complete:
+                    storage.commit_trial(path, rec)
+                    reason = rec.attrs.get("abort_reason", "")
+                    ui.record_event(path, "abort", nxt.index, reason)
+                    ui.experimenter(f"trial {nxt.index} {ui.mode(nxt.mode)} stopped after {rec.n_samples} samples: {reason}; "
+                                    "saved as incomplete")
+                    raise error_of(outcome, f"trial {nxt.index}", stop)
+                ui.experimenter(f"trial {nxt.index} {ui.mode(nxt.mode)} done: RMS {rms:.2f} mm, conflict {conf:.3f} J; "
+                                f"period p50/p99/max {timing}")
+                if answers is not None:
+                    qs = administer(nxt.index, qnames)
+                    storage.commit_trial(path, rec, questionnaires=qs)
+                else:
+                    storage.commit_trial(path, rec)
+                if stop.is_set() and not storage.session_state(path, questionnaire_names=qnames).finished:
+                    # Ctrl-C after the last step or during the commit
+                    raise SessionInterrupted(f"interrupted after trial {nxt.index}: the trial is saved as complete"
+                                             + ("" if answers is not None or not qnames else
+                                                "; its questionnaires come first on resume")
+                                             + "; run the same command to resume")
                 if answers is None:
                     if qnames:
                         ui.participant("\nPlease answer a few questions about the trial you just did.")
@@ -351,6 +323,10 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
                 summary.soas = qs["soas"].score if "soas" in qs else float("nan")
                 summary.tlx = qs["tlx"].score if "tlx" in qs else float("nan")
                 last_done = nxt.index
+                after = storage.session_state(path, questionnaire_names=qnames)
+                if after.next_trial is not None:  # no break after the last trial
+                    break_after_trial(env, path=path, done=len(after.complete), total=len(planned),
+                                      after_trial=nxt.index)
             status = "finished"
     finally:
         if streams is not None:
@@ -388,6 +364,44 @@ def _start_streams(opts: SessionOptions, p, pid: str, ui: SessionUI):
                                    say=ui.experimenter)
     ui.streams = streams if streams.enabled else None
     return streams
+
+
+def _procedure_start(opts: SessionOptions, p, ui: SessionUI, *, pid: str, new: bool, scripted: bool):
+    """At the start: the participant information of a new session (None on a resume or without a form)."""
+    from softnash_study.session.info import obtain_participant_info
+
+    if not new:
+        if opts.info is not None:
+            ui.experimenter(f"Warning: --info {opts.info} ignored: the participant information was recorded when "
+                            "the session started")
+        return None
+    return obtain_participant_info(p, participant=pid, info_file=opts.info, scripted=scripted, ui=ui)
+
+
+def _practice_plan(p, pid: str, planned: list[tuple[str, int]]) -> list[tuple[str, int, float]]:
+    """The familiarization's practice trials ``(mode, seed, duration_s)``, first_scheduled resolved."""
+    from softnash_study.config.procedure import practice_plan
+
+    plan = practice_plan(p.familiarization, study_seed=p.study.seed, participant=pid, first_mode=planned[0][0])
+    return [(s.mode, s.seed, s.duration_s) for s in plan]
+
+
+def _familiarization(env: TrialEnv, path: Path, opts: SessionOptions, *, interactive: bool, questionnaires,
+                     answers) -> None:
+    """Run what is left of the familiarization, or log that ``--skip-familiarization`` skipped it."""
+    from softnash_study import storage
+    from softnash_study.session.practice import run_familiarization, skip_familiarization
+
+    state = storage.practice_state(storage.read_participant(path))
+    if state.done:
+        if opts.skip_familiarization and not state.planned:
+            env.ui.experimenter("Warning: --skip-familiarization: the protocol has no familiarization block")
+        return
+    if opts.skip_familiarization:
+        skip_familiarization(path, state, reason="--skip-familiarization")
+        env.ui.experimenter("familiarization skipped (--skip-familiarization; logged in /events)")
+        return
+    run_familiarization(env, path=path, interactive=interactive, questionnaires=questionnaires, answers=answers)
 
 
 def _start_display(opts: SessionOptions, p, hardware: bool, ui: SessionUI):
