@@ -7,9 +7,10 @@ During a break of ``b`` seconds (:meth:`~softnash_study.config.procedure.Breaks.
 - the experimenter's console shows the time left; in an interactive session
   ``Enter`` ends the break now and ``+`` (or ``+N``) extends it by ``breaks.extend_s``
   (or ``N``) seconds;
-- the device is idle: :func:`device_idle` enters the device's own idle state when it
-  has one (zero force with the commands still flowing), and one zero force is sent
-  at the start;
+- the device is left alone: it stays in its state between trials, where the trial's
+  fade-out (or the zero force of an early end) left it at zero force, and where the
+  Omega.6's idle service keeps zero-force commands flowing for its watchdog.  The break
+  never calls the device (a direct command would take it from that service);
 - ``/events`` gets ``break_start`` (planned length) and ``break_end`` (length taken,
   extensions, how it ended), both against the trial just done;
 - Ctrl-C ends the break at once (``break_end`` says "interrupted"); the caller stops
@@ -18,7 +19,6 @@ During a break of ``b`` seconds (:meth:`~softnash_study.config.procedure.Breaks.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import math
 import select
@@ -26,9 +26,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Optional
 
-import numpy as np
-
-__all__ = ["BreakTaken", "break_after_trial", "device_idle", "take_break"]
+__all__ = ["BreakTaken", "break_after_trial", "take_break"]
 
 
 @dataclass
@@ -40,17 +38,6 @@ class BreakTaken:
     length_s: float
     extended_s: float
     ended_by: str
-
-
-def device_idle(device) -> "contextlib.AbstractContextManager":
-    """The device's idle state for a break: zero force, commands still flowing.
-
-    A device whose firmware needs force commands between trials (the Omega.6 with its
-    watchdog) provides ``idle()``, a context manager that keeps them going; for the
-    others there is nothing to do.
-    """
-    hook = getattr(device, "idle", None)
-    return hook() if callable(hook) else contextlib.nullcontext()
 
 
 def _poll_line(inp, timeout_s: float) -> Optional[str]:
@@ -102,7 +89,7 @@ def _show_left(ui, left: float, shown: Optional[str], tty: bool) -> str:
     return text
 
 
-def take_break(seconds: float, *, after_trial: int, ui, display, device, stop, message: str, extend_s: float,
+def take_break(seconds: float, *, after_trial: int, ui, display, stop, message: str, extend_s: float,
                log: Callable[[str, str], None], clock: Callable[[], float] = time.monotonic) -> BreakTaken:
     """Take one break (see the module docstring); ``log(kind, text)`` appends an event."""
     log("break_start", f"planned {seconds:g} s")
@@ -112,33 +99,30 @@ def take_break(seconds: float, *, after_trial: int, ui, display, device, stop, m
     t0 = clock()
     end, extended, ended_by, shown = t0 + seconds, 0.0, "time", None
     tty = getattr(ui.err, "isatty", lambda: False)()
-    with device_idle(device):
-        with contextlib.suppress(Exception):
-            device.send_force(np.zeros(3))
-        while True:
-            left = end - clock()
-            if stop.is_set() or left <= 0:
-                ended_by = "interrupted" if stop.is_set() else ended_by
-                break
-            if display is not None:
-                display.show_rest(left, message)
-            shown = _show_left(ui, left, shown, tty)
-            if not ui.interactive:
-                time.sleep(min(0.2, left))
-                continue
-            line = _poll_line(ui.inp, min(0.2, left))
-            if line is None:
-                continue
-            stop_now, add, problem = _command(line.strip(), extend_s)
-            if stop_now:
-                ended_by = "experimenter"
-                break
-            if problem:
-                ui.experimenter(problem)
-            elif add:
-                end, extended = end + add, extended + add
-                ui.experimenter(f"break extended by {add:g} s ({_clock_text(end - clock())} left)")
-            shown = None
+    while True:
+        left = end - clock()
+        if stop.is_set() or left <= 0:
+            ended_by = "interrupted" if stop.is_set() else ended_by
+            break
+        if display is not None:
+            display.show_rest(left, message)
+        shown = _show_left(ui, left, shown, tty)
+        if not ui.interactive:
+            time.sleep(min(0.2, left))
+            continue
+        line = _poll_line(ui.inp, min(0.2, left))
+        if line is None:
+            continue
+        stop_now, add, problem = _command(line.strip(), extend_s)
+        if stop_now:
+            ended_by = "experimenter"
+            break
+        if problem:
+            ui.experimenter(problem)
+        elif add:
+            end, extended = end + add, extended + add
+            ui.experimenter(f"break extended by {add:g} s ({_clock_text(end - clock())} left)")
+        shown = None
     if tty:
         print(file=ui.err, flush=True)
     length = clock() - t0
@@ -169,5 +153,4 @@ def break_after_trial(env, *, path, done: int, total: int, after_trial: int) -> 
     def log(kind: str, text: str) -> None:
         storage.append_events(path, [storage.Event(now_iso(), kind, after_trial, text)])
 
-    return take_break(seconds, after_trial=after_trial, ui=env.ui, display=env.display, device=env.device,
-                      stop=env.stop, message=b.message, extend_s=b.extend_s, log=log)
+    return take_break(seconds, after_trial=after_trial, ui=env.ui, display=env.display, stop=env.stop, message=b.message, extend_s=b.extend_s, log=log)

@@ -2,32 +2,13 @@
 
 from __future__ import annotations
 
-import contextlib
 import io
 import time
 
-import numpy as np
 
 from softnash_study.servo.trial import StopFlag
 from softnash_study.session.breaks import take_break
 from softnash_study.session.ui import SessionUI
-
-
-class Device:
-    def __init__(self):
-        self.forces, self.idle_depth, self.idle_entered = [], 0, 0
-
-    def send_force(self, f):
-        self.forces.append((np.array(f, dtype=float), self.idle_depth))
-
-    @contextlib.contextmanager
-    def idle(self):
-        self.idle_entered += 1
-        self.idle_depth += 1
-        try:
-            yield
-        finally:
-            self.idle_depth -= 1
 
 
 class Display:
@@ -41,24 +22,21 @@ class Display:
         self.messages.append(text)
 
 
-def brk(seconds, lines="", *, interactive=True, stop=None, device=None, display=None):
+def brk(seconds, lines="", *, interactive=True, stop=None, display=None):
     log, err = [], io.StringIO()
     ui = SessionUI(inp=io.StringIO(lines), out=io.StringIO(), err=err, interactive=interactive)
     t0 = time.monotonic()
-    res = take_break(seconds, after_trial=3, ui=ui, display=display, device=device or Device(),
-                     stop=stop or StopFlag(), message="Rest now.", extend_s=30, log=lambda k, x: log.append((k, x)))
+    res = take_break(seconds, after_trial=3, ui=ui, display=display, stop=stop or StopFlag(), message="Rest now.",
+                     extend_s=30, log=lambda k, x: log.append((k, x)))
     return res, log, err.getvalue(), time.monotonic() - t0
 
 
-def test_a_break_runs_its_length_on_an_idle_device_and_shows_the_time_left():
-    device, display = Device(), Display()
-    res, log, err, wall = brk(0.6, interactive=False, device=device, display=display)
+def test_a_break_runs_its_length_and_shows_the_time_left():
+    display = Display()
+    res, log, err, wall = brk(0.6, interactive=False, display=display)
     assert res.ended_by == "time" and 0.6 <= res.length_s < 1.5 and wall >= 0.6
     assert log[0] == ("break_start", "planned 0.6 s") and log[1][0] == "break_end"
     assert log[1][1] == f"took {res.length_s:.1f} s of 0.6 s planned"
-    # zero force, sent inside the device's idle state, which is left again at the end
-    assert device.idle_entered == 1 and device.idle_depth == 0
-    assert len(device.forces) == 1 and np.all(device.forces[0][0] == 0) and device.forces[0][1] == 1
     lefts = [left for left, _ in display.rest]
     assert lefts and all(0 < x <= 0.6 for x in lefts) and lefts == sorted(lefts, reverse=True)
     assert {text for _, text in display.rest} == {"Rest now."} and display.messages == ["The break is over."]
@@ -85,13 +63,29 @@ def test_ctrl_c_ends_a_break_and_says_so():
     assert log[1][1].endswith("interrupted (Ctrl-C)")
 
 
-def test_a_device_without_an_idle_state_gets_zero_force():
-    class Plain:
-        forces = []
+def test_a_break_leaves_the_device_to_its_idle_state(tmp_path, quick_yaml):
+    """break_after_trial never calls the device: a command from the break would take the Omega.6
+    from the idle service that keeps its zero-force commands flowing."""
+    from types import SimpleNamespace
 
-        def send_force(self, f):
-            self.forces.append(np.array(f))
+    from softnash_study import storage
+    from softnash_study.config.protocol import load_protocol, parse_protocol
+    from softnash_study.session.breaks import break_after_trial
 
-    dev = Plain()
-    res, *_ = brk(0.05, interactive=False, device=dev)
-    assert res.ended_by == "time" and len(dev.forces) == 1 and not dev.forces[0].any()
+    class Untouchable:
+        def __getattr__(self, name):
+            raise AssertionError(f"the break used the device ({name})")
+
+    p = parse_protocol(quick_yaml.read_text() + "breaks:\n  after_each_trial_s: 0.3\n")
+    path = tmp_path / "P01.h5"
+    storage.create_participant_file(path, participant="P01", loaded_protocol=load_protocol(quick_yaml),
+                                    schedule_trials=[("NONE", 1), ("CLASSIC", 2)], schedule_meta={}, simulated=True,
+                                    device={"backend": "sim"})
+    ui = SessionUI(inp=io.StringIO(), out=io.StringIO(), err=io.StringIO(), interactive=False)
+    env = SimpleNamespace(protocol=p, device=Untouchable(), ui=ui, display=None, stop=StopFlag(), countdown=True)
+    taken = break_after_trial(env, path=path, done=1, total=2, after_trial=1)
+    assert taken.ended_by == "time" and taken.length_s >= 0.3
+    assert [e.kind for e in storage.read_participant(path).events] == ["break_start", "break_end"]
+    assert break_after_trial(env, path=path, done=2, total=2, after_trial=2) is None  # none after the last
+    env.countdown = False  # a scripted run as fast as possible takes no breaks
+    assert break_after_trial(env, path=path, done=1, total=2, after_trial=1) is None
