@@ -193,7 +193,10 @@ def test_sigterm_and_sighup_take_the_ctrl_c_path(work, sig, reason):
 def test_saturation_is_flagged_and_counted(work, fake_dhd, monkeypatch):
     """dhdSetForce answering DHD_MOTOR_SATURATED flags the sample (bit 32) and the trial counts them."""
     monkeypatch.setenv("FAKE_DHD_SATURATION_N", "0.3")
-    res = run(work, short_protocol(work, countdown_s=0), "P5")
+    proto = short_protocol(work, countdown_s=0)
+    # no guiding spring before the trials: every command above 0.3 N is then a trial sample
+    proto.write_text(proto.read_text() + "\nstart:\n  guide_force_N: 0\n")
+    res = run(work, proto, "P5")
     assert res.exit_code == 0, res.output
     d = storage.read_participant(work / "data" / "P5.h5")
     total = 0
