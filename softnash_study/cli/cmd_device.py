@@ -37,6 +37,7 @@ import typer
 from softnash_study.cli import app, handle_errors, warn
 from softnash_study.cli.options import DeviceOpt
 from softnash_study.devices import check as checks
+from softnash_study.devices.check import raised_cosine_window
 from softnash_study.errors import DeviceError, InputError
 
 #: the largest --test-force, N (a gentle push a participant can always overcome)
@@ -48,18 +49,6 @@ device_app = typer.Typer(name="device", help="Haptic device utilities.", no_args
                          add_completion=False, pretty_exceptions_enable=False, rich_markup_mode=None)
 app.add_typer(device_app, name="device")
 
-
-def raised_cosine_window(t: float, *, duration_s: float, fade_s: float) -> float:
-    """w(t) in [0, 1]: raised-cosine fade in over ``fade_s``, hold, fade out over ``fade_s``; 0 outside [0, S]."""
-    if t <= 0.0 or t >= duration_s:
-        return 0.0
-    if fade_s <= 0.0:
-        return 1.0
-    if t < fade_s:
-        return 0.5 * (1.0 - math.cos(math.pi * t / fade_s))
-    if t > duration_s - fade_s:
-        return 0.5 * (1.0 - math.cos(math.pi * (duration_s - t) / fade_s))
-    return 1.0
 
 
 @dataclass

@@ -43,14 +43,16 @@ def status_lines(device) -> list[str]:
     ]
 
 
-def _window(t: float, duration: float) -> float:
-    fade = duration / 3.0
-    if t <= 0.0 or t >= duration:
+def raised_cosine_window(t: float, *, duration_s: float, fade_s: float) -> float:
+    """w(t) in [0, 1]: raised-cosine fade in over ``fade_s``, hold, fade out over ``fade_s``; 0 outside [0, S]."""
+    if t <= 0.0 or t >= duration_s:
         return 0.0
-    if t < fade:
-        return 0.5 * (1.0 - math.cos(math.pi * t / fade))
-    if t > duration - fade:
-        return 0.5 * (1.0 - math.cos(math.pi * (duration - t) / fade))
+    if fade_s <= 0.0:
+        return 1.0
+    if t < fade_s:
+        return 0.5 * (1.0 - math.cos(math.pi * t / fade_s))
+    if t > duration_s - fade_s:
+        return 0.5 * (1.0 - math.cos(math.pi * (duration_s - t) / fade_s))
     return 1.0
 
 
@@ -96,7 +98,7 @@ def axis_sign_test(device, *, force_N: float, seconds: float = 0.25, rate_hz: fl
             e = np.zeros(3)
 
             def force(t, e=e, i=i, sign=sign):
-                e[i] = sign * force_N * _window(t, seconds)
+                e[i] = sign * force_N * raised_cosine_window(t, duration_s=seconds, fade_s=seconds / 3.0)
                 return e
 
             pos = _stream(device, seconds, rate_hz, force)

@@ -20,7 +20,7 @@ from softnash_study.config.device import CALIBRATION_TIMEOUT_S, STATUS_PERIOD_S
 from softnash_study.config.protocol import LoadedProtocol
 from softnash_study.config.start import GoToStart
 from softnash_study.errors import ForcesOff, InputError, SessionInterrupted, SoftNashError
-from softnash_study.session.ui import SessionUI
+from softnash_study.session.ui import SessionUI, countdown
 
 #: DeviceInfo fields stored as the participant file's /device attributes (the unit's provenance)
 PROVENANCE = ("model", "serial", "sdk_version", "firmware_version", "com_mode", "watchdog_ms", "gravity_compensation",
@@ -158,27 +158,7 @@ def go_to_start(ui: SessionUI, display, device, start: np.ndarray, settings, sto
 
 def live_countdown(ui: SessionUI, display, device, seconds: float, stop, start: np.ndarray) -> None:
     """The countdown, with the live cursor in the participant window (from the idle service's reads)."""
-    if seconds <= 0:
-        return
-    t_end = time.monotonic() + seconds
-    shown = None
-    while True:
-        left = t_end - time.monotonic()
-        if stop.is_set():
-            return
-        if left <= 0:
-            break
-        if display is not None:
-            p = device.idle_position()
-            if p is not None and np.all(np.isfinite(p)):
-                display.publish(p, start, 0.0)
-            display.show_countdown(left)
-        whole = int(np.ceil(left))
-        if whole != shown:
-            ui.participant(f"  {whole} ...")
-            shown = whole
-        time.sleep(min(0.02, left))
-    ui.participant("  Go!")
+    countdown(ui, display, seconds, stop, cursor=device.idle_position, target=start)
 
 
 def prepare_device(ui: SessionUI, device, context, *, interactive: bool) -> None:

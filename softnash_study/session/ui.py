@@ -137,8 +137,12 @@ def sigint_to_flag(stop) -> "contextlib.AbstractContextManager[None]":
             signal.signal(sig, handler)
 
 
-def countdown(ui: SessionUI, display, seconds: float, stop) -> None:
-    """Count down ``seconds`` at the terminal (and in the participant window), stopping early on Ctrl-C."""
+def countdown(ui: SessionUI, display, seconds: float, stop, *, cursor=None, target=None) -> None:
+    """Count down ``seconds`` at the terminal (and in the participant window), stopping early on Ctrl-C.
+
+    ``cursor`` (optional): a callable returning the stylus position (or None) to show live in the
+    window beside ``target`` during the countdown.
+    """
     if seconds <= 0:
         return
     t_end = time.monotonic() + seconds
@@ -150,10 +154,14 @@ def countdown(ui: SessionUI, display, seconds: float, stop) -> None:
         if left <= 0:
             break
         if display is not None:
+            if cursor is not None:
+                p = cursor()
+                if p is not None and np.all(np.isfinite(p)):
+                    display.publish(p, target, 0.0)
             display.show_countdown(left)
         whole = int(np.ceil(left))
         if whole != shown:
             ui.participant(f"  {whole} ...")
             shown = whole
-        time.sleep(min(0.05, left))
+        time.sleep(min(0.02 if cursor is not None else 0.05, left))
     ui.participant("  Go!")
