@@ -80,6 +80,8 @@ def lsl_main(ring_name: str, capacity: int, conn, options: dict) -> None:
             elif kind == "collect":
                 pusher.drain()
                 conn.send(("collected", [b.collect(msg[1], msg[2]) for b in inlets]))
+            elif kind == "consumers":
+                conn.send(("consumers", bool(markers.have_consumers())))
             elif kind == "sync":
                 pusher.drain()
                 conn.send(("synced", pusher.stats()))

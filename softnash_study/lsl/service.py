@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
+import time
 import uuid
 import weakref
 from typing import Callable, Optional, Sequence
@@ -166,6 +167,23 @@ class LslStreams:
             return
         text = json.dumps({"event": event, **fields}, separators=(",", ":"), default=str)
         self._conn.send(("marker", text, self._lsl_now() if at is None else float(at)))
+
+    def recorder_connected(self) -> bool:
+        """Whether a consumer (LabRecorder, the lab's own inlet) is connected to ``softnash-markers``.
+
+        liblsl delivers a sample only to inlets connected when it is pushed: a marker sent before
+        the recorder connects is not in its recording.
+        """
+        return bool(self._ask("consumers")[1])
+
+    def wait_for_recorder(self, timeout_s: float, *, poll_s: float = 0.05) -> bool:
+        """Wait up to ``timeout_s`` for :meth:`recorder_connected`; whether one connected."""
+        deadline = time.monotonic() + max(0.0, float(timeout_s))
+        while not self.recorder_connected():
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(poll_s)
+        return True
 
     def sync(self) -> dict:
         """Wait until every row written so far has been pushed; the ring's counters."""

@@ -69,6 +69,15 @@ class SessionStreams:
         say(f"LSL: streaming softnash-samples and softnash-markers (liblsl {lsl.library_version}){rec}")
         if out.missing:
             say(f"Warning: LSL streams not found, not recorded: {', '.join(out.missing)}")
+        # liblsl delivers a marker only to inlets already connected: session_start waits (up to
+        # wait_s) for the lab's recorder on softnash-markers, and says when none came
+        wait_s = block.wait_s if block else 10.0
+        if not lsl.recorder_connected():
+            if wait:
+                say(f"LSL: waiting up to {wait_s:g} s for a recorder on softnash-markers ...")
+            if not (wait and lsl.wait_for_recorder(wait_s)):
+                say("Warning: no LSL recorder is connected to softnash-markers; markers sent before one "
+                    "connects are not in its recording")
         return out
 
     # ------------------------------------------------------------------ markers

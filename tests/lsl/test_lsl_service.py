@@ -147,3 +147,26 @@ def test_missing_required_stream_refuses_with_its_name():
         assert lsl.record([StreamSpec(name="no-such-amp")], timeout_s=0.5, wait=False) == ["name='no-such-amp'"]
     finally:
         lsl.close()
+
+
+def test_a_marker_reaches_a_recorder_that_connects_late_only_after_waiting_for_it():
+    """liblsl delivers a sample only to inlets connected when it is pushed: wait_for_recorder is what
+    keeps session_start in a recording whose inlet opens after the outlets appear."""
+    lsl = LslStreams.start(rate_hz=1000.0, study="T", participant="P09", blind=False)
+    try:
+        assert not lsl.recorder_connected()
+        t0 = time.monotonic()
+        assert lsl.wait_for_recorder(0.3) is False
+        assert time.monotonic() - t0 >= 0.3
+        box = {}
+        late = threading.Thread(target=lambda: (time.sleep(1.0), box.setdefault("inlet", _inlet(MARKERS_NAME))))
+        late.start()
+        assert lsl.wait_for_recorder(30.0) is True  # returns once the late inlet is open
+        lsl.marker("session_start", study="T")
+        late.join()
+        got, deadline = [], time.monotonic() + 10
+        while not got and time.monotonic() < deadline:
+            got, _ = box["inlet"].pull_chunk(timeout=0.2)
+        assert [json.loads(m[0])["event"] for m in got] == ["session_start"]
+    finally:
+        lsl.close()

@@ -229,4 +229,6 @@ def test_a_required_stream_that_never_appears_refuses_cleanly(tmp_path):
     proc = subprocess.run(cmd + ["--no-lsl-wait"], cwd=tmp_path, capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr
     assert "Warning: LSL streams not found, not recorded: name='never-there-amp'" in proc.stderr
+    assert "Warning: no LSL recorder is connected to softnash-markers" in proc.stderr  # checked once, not waited for
+    assert "waiting up to" not in proc.stderr
     assert all(not t.external for t in storage.read_participant(tmp_path / "data" / "L02.h5").trials)
