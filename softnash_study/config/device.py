@@ -23,7 +23,8 @@ class SimDevice(_Model):
     mass_scale: float = Field(1.0, gt=0, description="True mass / modelled mass (model mismatch).")
     damping_scale: float = Field(1.0, gt=0, description="True damping / modelled damping (model mismatch).")
     position_noise_m: float = Field(0.0, ge=0, description="Std of white noise on the position reading, m.")
-    velocity_noise_m_s: float = Field(0.0, ge=0, description="Std of white noise on the velocity reading, m/s.")
+    velocity_noise_m_s: float = Field(0.0, ge=0, description="Std of white noise added to the velocity reading "
+                                      "(the SDK's windowed estimate of the measured positions), m/s.")
     quantization_m: float = Field(0.0, ge=0, description="Encoder quantisation step of the position reading, m (0: none).")
 
 

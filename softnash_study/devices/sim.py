@@ -5,7 +5,8 @@ exact ZOH, with the protocol's mass/damping mismatch), the sensor (white noise a
 quantisation of the readings) and the simulated participant of
 :mod:`softnash_study.simulator.participant`.  Per step ``k``::
 
-    measure(k):   p_m = Q(p + n_p),  v_m = v + n_v          -> history[k]
+    measure(k):   p_m = Q(p + n_p)                          -> history[k]
+                  v_m = (p_m[k] - p_m[k-W]) / (W T) + n_v   the SDK's windowed estimate
     advance(k, F):
         F_vol = a F_vol + (1 - a) c[k]                      neuromuscular lag (c: voluntary command)
         F_int = e[k] (k_co (g[k] - p) - b_co v)             co-contraction during deviations
@@ -28,11 +29,16 @@ from typing import Optional, Sequence
 import numpy as np
 
 from softnash_study.config.protocol import SimDevice as SimSettings
-from softnash_study.control.estimator import window_samples
+from softnash_study.control.estimator import DEFAULT_VELOCITY_WINDOW_S, window_samples
 from softnash_study.devices.base import Device, DeviceInfo
 from softnash_study.errors import DeviceError
 from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
 from softnash_study.simulator.participant import OperatorTrial
+
+
+def sensor_window(protocol) -> int:
+    """``W``: the protocol's velocity-estimator window (``device.velocity_window_ms``) in servo samples."""
+    return window_samples(protocol.device.velocity_window / 1000.0, protocol.trial.dt)
 
 
 def chunk_length(protocol) -> int:
@@ -53,6 +59,10 @@ class SimWorld:
         The protocol's ``device.sim`` settings (noise, quantisation).
     chunk
         :func:`chunk_length` of the protocol.
+    window, dt
+        The velocity estimator's window ``W`` in samples (:func:`sensor_window`) and the servo
+        period ``T``, s: the velocity reading is the SDK's ``(p_m[k] - p_m[k-W]) / (W T)`` of
+        the measured positions (:func:`~softnash_study.simulator.kernels.measure_kernel`).
     dtype
         dtype of the recorded history (float32 for large simulated studies).
     history_rows
@@ -72,7 +82,7 @@ class SimWorld:
     """
 
     def __init__(self, *, trials: Sequence[OperatorTrial], target: np.ndarray, sensor: SimSettings, n_samples: int,
-                 chunk: int, dtype=np.float64, history_rows: Optional[int] = None):
+                 chunk: int, window: int, dt: float, dtype=np.float64, history_rows: Optional[int] = None):
         B = len(trials)
         target = np.asarray(target)
         if target.shape[:2] != (B, int(n_samples)):
@@ -95,6 +105,11 @@ class SimWorld:
         self.xu[:, :3] = start
         self.x0_position = np.ascontiguousarray(np.array(start, dtype=float).reshape(B, 3))
         self._m = np.zeros((B, 6))  # the measurement (float64, contiguous)
+        if not (int(window) >= 1 and dt > 0):
+            raise ValueError(f"window, dt: expected W >= 1 and T > 0 but found {window}, {dt}")
+        self.window = int(window)
+        self.WT = self.window * float(dt)  # W T, s
+        self.ring = np.zeros((B, self.window, 3))  # the estimator's last W measured positions
         self.F_vol = np.zeros((B, 3))  # at the end of the last chunk
         # recorded (measured) state [p, p'] (N, B, 6): the participant perceives it with a delay.
         # ``history_rows`` < N: a caller that runs its own loop over a sliding window of the history
@@ -138,7 +153,8 @@ class SimWorld:
         if j >= self.chunk:
             self._start_chunk(k)
             j = 0
-        measure_kernel(self.xu, self._noise[j], self._noisy, self.sensor.quantization_m, self._m, self.state[k])
+        measure_kernel(self.xu, self._noise[j], self._noisy, self.sensor.quantization_m, k, self.ring, self.WT,
+                       self._m, self.state[k])
         return self._m
 
     def advance(self, k: int, force: np.ndarray) -> None:
@@ -167,10 +183,12 @@ class SimDevice(Device):
     only by the forces sent to it.  With one, the simulated participant tracks that
     trial's target.  ``last_force`` is the last force the device received.
 
+    Every velocity reading is the SDK's windowed estimate of the measured positions
+    (:mod:`softnash_study.control.estimator`), held or unheld: the window is the protocol's
+    ``device.velocity_window_ms`` (the SDK's 20 ms without a protocol, or ``velocity_window_s``).
     For the release test (:mod:`softnash_study.devices.release`) the unheld stylus can be
-    the worst case: ``unheld_damping_Ns_per_m`` replaces the model's damping (0: none) and
-    ``velocity_window_s`` makes its velocity reading the SDK's windowed estimate
-    (:mod:`softnash_study.control.estimator`); :meth:`place` is the experimenter's hand.
+    the worst case: ``unheld_damping_Ns_per_m`` replaces the model's damping (0: none);
+    :meth:`place` is the experimenter's hand.
     """
 
     backend = "sim"
@@ -216,7 +234,8 @@ class SimDevice(Device):
         if self.protocol is None:
             raise DeviceError("sim: a protocol is needed to simulate a participant")
         self._world = SimWorld(trials=[context.operator], target=np.asarray(context.target)[None],
-                                 sensor=self.protocol.device.sim, n_samples=context.n_samples, chunk=context.chunk)
+                                 sensor=self.protocol.device.sim, n_samples=context.n_samples, chunk=context.chunk,
+                                 window=sensor_window(self.protocol), dt=self.protocol.trial.dt)
         self._k = 0
         self._n = context.n_samples
 
@@ -227,20 +246,18 @@ class SimDevice(Device):
     def _read(self, position_out: np.ndarray, velocity_out: np.ndarray) -> float:
         ts = self._clock() - self._t0  # the moment of the reading (before the simulator's own work)
         w = self._world
-        if w is None or self._k >= self._n:
+        if w is None or self._k >= self._n:  # v_hat = (p_k - p_{k-W}) / (W T), ring slot i = read k - W
             position_out[:] = self._x_bare[:3]
-            if self._W:
-                velocity_out[:] = (self._x_bare[:3] - self._ring[self._ring_i]) / (self._W * self._dt)
-                self._ring[self._ring_i] = self._x_bare[:3]
-                self._ring_i = (self._ring_i + 1) % self._W
-            else:
-                velocity_out[:] = self._x_bare[3:]
+            velocity_out[:] = (self._x_bare[:3] - self._ring[self._ring_i]) / (self._W * self._dt)
+            self._ring[self._ring_i] = self._x_bare[:3]
+            self._ring_i = (self._ring_i + 1) % self._W
         else:
             m = w.measure(self._k)
             position_out[:] = m[0, :3]
             velocity_out[:] = m[0, 3:]
-            self._x_bare[:3] = m[0, :3]  # where the participant lets go
+            self._x_bare[:3] = m[0, :3]  # where the participant lets go, at rest
             self._x_bare[3:] = 0.0
+            self._ring[:] = m[0, :3]
         return ts
 
     def _write(self, force: np.ndarray) -> None:
@@ -256,13 +273,17 @@ class SimDevice(Device):
 
     def unheld(self, *, damping_Ns_per_m, velocity_window_s: Optional[float] = None) -> None:
         """The unheld stylus: the protocol's mass with this damping (0: none), its velocity reading the
-        true velocity or, with a window, the SDK's estimate ``v_hat = (p_k - p_{k-W}) / (W T)``."""
+        SDK's estimate ``v_hat = (p_k - p_{k-W}) / (W T)`` with this window (None: the protocol's)."""
         from softnash_study.control.dynamics import stylus_model
 
         bare = stylus_model(self._mass, damping_Ns_per_m, self._dt)
         self._A_bare, self._B_bare = bare.A, bare.B
-        self._W = 0 if velocity_window_s is None else window_samples(velocity_window_s, self._dt)
-        self._ring = np.zeros((max(self._W, 1), 3))  # positions of the last W reads
+        if velocity_window_s is None:
+            self._W = window_samples(DEFAULT_VELOCITY_WINDOW_S, self._dt) if self.protocol is None \
+                else sensor_window(self.protocol)
+        else:
+            self._W = window_samples(velocity_window_s, self._dt)
+        self._ring = np.zeros((self._W, 3))  # positions of the last W reads (the stylus starts at rest at 0)
         self._ring_i = 0
 
     def place(self, position: np.ndarray) -> None:

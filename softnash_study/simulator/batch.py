@@ -18,7 +18,7 @@ from softnash_study.clock import now_iso
 from softnash_study.config.protocol import LoadedProtocol, Protocol
 from softnash_study.config.targets import generate_target
 from softnash_study.control.modes import ModeGains, StudyGains, compute_gains
-from softnash_study.devices.sim import SimWorld, chunk_length
+from softnash_study.devices.sim import SimWorld, chunk_length, sensor_window
 from softnash_study.errors import InputError
 from softnash_study.records import FLAG_DEVIATING, FLAG_FAULT, TrialRecord
 from softnash_study.servo.step import ServoStep
@@ -108,7 +108,7 @@ def simulate_batch(protocol: Protocol, specs: Sequence[TrialSpec], *, gains: Opt
         k_uh.append(mg.k_uh)
     started = now_iso()
     world = SimWorld(trials=ops, target=Q, sensor=protocol.device.sim, n_samples=n, chunk=chunk_length(protocol),
-                     dtype=dtype)
+                     window=sensor_window(protocol), dt=dt, dtype=dtype)
     servo = ServoStep.for_protocol(protocol, G=np.array(G), k_uh=np.array(k_uh), target=Q, target_velocity=QD,
                                    record_human_command=False)
     force = np.zeros((n, B, 3), dtype=dtype)
@@ -127,8 +127,8 @@ def simulate_batch(protocol: Protocol, specs: Sequence[TrialSpec], *, gains: Opt
             servo._target_term(k)
         k1 = min(n, world._chunk_start + world.chunk, servo._c_start + servo.chunk, next_report)
         run_steps(k, k1, servo._c, servo._c_start, world.F_ol, world._chunk_start, world._noise, world._noisy, q,
-                  world.xu, world._m, world.state, servo.G_s, servo.fade, servo.max_force, servo.max_f2, servo.max_v2,
-                  servo.k_uh_1d, servo.force, servo.force_command, servo.human_command, step_flags, servo.fault,
+                  world.ring, world.WT, world.xu, world._m, world.state, servo.G_s, servo.fade, servo.max_force,
+                  servo.max_f2, servo.max_v2, servo.k_uh_1d, servo.force, servo.force_command, servo.human_command, step_flags, servo.fault,
                   servo.base_flags, world.env, world.any_env, world.K_co, world.AB, world.human_force_hist, force,
                   force_cmd, flags, Q, sums, servo.pmode, QD, servo.po, servo.pc)
         if progress is not None and k1 == next_report:

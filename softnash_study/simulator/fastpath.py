@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit
 
 from softnash_study.control.modes import StudyGains, compute_gains
-from softnash_study.devices.sim import SimWorld, chunk_length
+from softnash_study.devices.sim import SimWorld, chunk_length, sensor_window
 from softnash_study.errors import InputError
 from softnash_study.servo.kernel import servo_kernel, target_term_kernel
 from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
@@ -44,9 +44,9 @@ WINDOW_SLACK = 2048
 
 
 @njit(cache=True, nogil=True)
-def metrics_kernel(n, gens, noisy, noise_scale, q_step, xu, m, state, hist, F_ol, L, D, x0, pred, K_h, drive_c, xi_c,
-                   offset_c, factor, noise_ratio, lag_a, F_vol, env, k_co, target, target_velocity, G_e, c, c_len,
-                   G_s, fade, max_force, max_f2, max_v2, k_uh, F, fc, uh, step_flags, fault, K_co, AB, noise, out,
+def metrics_kernel(n, gens, noisy, noise_scale, q_step, ring, WT, xu, m, state, hist, F_ol, L, D, x0, pred, K_h,
+                   drive_c, xi_c, offset_c, factor, noise_ratio, lag_a, F_vol, env, k_co, target, target_velocity,
+                   G_e, c, c_len, G_s, fade, max_force, max_f2, max_v2, k_uh, F, fc, uh, step_flags, fault, K_co, AB, noise, out,
                    pmode, po, pc):
     """Run a batch of ``B`` trials for ``n`` steps; ``out`` (B, 5) gets ``S_e, S_c, S_a, N_used, N_kept`` per trial.
 
@@ -56,12 +56,15 @@ def metrics_kernel(n, gens, noisy, noise_scale, q_step, xu, m, state, hist, F_ol
     ``servo``, the sums, ``advance``.  A trial's sums stop after its first fault (its
     recorded samples end there).
 
-    ``state`` and ``hist`` are a sliding window of ``W`` rows, row ``r`` = step ``base + r``: the
+    ``state`` and ``hist`` are a sliding window of ``R`` rows, row ``r`` = step ``base + r``: the
     participant looks back at most ``max D`` steps, so when the next chunk would not fit, the last
-    ``max D`` rows move to the front (``W >= max D + L``).
+    ``max D`` rows move to the front (``R >= max D + L``).
+
+    ``ring`` (B, W, 3) and ``WT`` are the velocity estimator's last ``W`` measured positions and
+    ``W T`` (:func:`~softnash_study.simulator.kernels.measure_kernel`).
     """
     B = xu.shape[0]
-    W = state.shape[0]
+    R = state.shape[0]
     d_max = 0
     for b in range(B):
         d_max = max(d_max, D[b])
@@ -75,7 +78,7 @@ def metrics_kernel(n, gens, noisy, noise_scale, q_step, xu, m, state, hist, F_ol
     for k in range(n):
         if k - w_start >= L:
             n_l = min(L, n - k)
-            if k + n_l - base > W:  # slide the window: keep the steps k - max D .. k - 1
+            if k + n_l - base > R:  # slide the window: keep the steps k - max D .. k - 1
                 keep = k - d_max
                 for r in range(d_max):
                     for b in range(B):
@@ -93,7 +96,7 @@ def metrics_kernel(n, gens, noisy, noise_scale, q_step, xu, m, state, hist, F_ol
                 g = gens[b]
                 for i in range(6):
                     noise[b, i] = g.standard_normal() * noise_scale[i]
-        measure_kernel(xu, noise, noisy, q_step, m, state[k - base])
+        measure_kernel(xu, noise, noisy, q_step, k, ring, WT, m, state[k - base])
         servo_kernel(m, G_s, c[k - c_start], fade[k], max_force, max_f2, max_v2, k_uh, False, F, fc, uh, step_flags,
                      fault, pmode, target, target_velocity, k, po, pc)
         deviating = False
@@ -202,14 +205,14 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[Tria
     # the simulator's world and servo step for these trials: their parameters and state, with a sliding
     # window of history rows instead of the whole trial's
     rows = max(op.delay_steps for op in ops) + chunk + WINDOW_SLACK
-    world = SimWorld(trials=ops, target=sc.Q, sensor=sensor, n_samples=n, chunk=chunk, dtype=np.float64,
-                     history_rows=rows)
+    world = SimWorld(trials=ops, target=sc.Q, sensor=sensor, n_samples=n, chunk=chunk,
+                     window=sensor_window(protocol), dt=protocol.trial.dt, dtype=np.float64, history_rows=rows)
     servo = ServoStep.for_protocol(protocol, G=np.array(G), k_uh=np.array(k_uh), target=sc.Q, target_velocity=sc.QD,
                                    record_human_command=False)
     gens = tuple(np.random.default_rng(op.sensor_seed) for op in ops)
     sums = sc.sums
-    metrics_kernel(n, gens, noisy, noise_scale, sensor.quantization_m, world.xu, world._m, world.state, world.human_force_hist,
-                   world.F_ol, world.chunk, world.D, world.x0_position, world.pred, world.K_h, world.drive_c,
+    metrics_kernel(n, gens, noisy, noise_scale, sensor.quantization_m, world.ring, world.WT, world.xu, world._m,
+                   world.state, world.human_force_hist, world.F_ol, world.chunk, world.D, world.x0_position, world.pred, world.K_h, world.drive_c,
                    world.xi_c, world.offset_c, world.factor, world.noise_ratio, world.lag_a, world.F_vol, world.env,
                    world.k_co, sc.Q, sc.QD, servo.G_e, servo._c, servo.chunk, servo.G_s, servo.fade, servo.max_force,
                    servo.max_f2, servo.max_v2, servo.k_uh_1d, servo.force, servo.force_command, servo.human_command,

@@ -8,7 +8,8 @@ returning to Python.  No fast-math, so a trial gives bit-identical samples throu
 
 Equations (per batch member ``b``; see devices/sim.py)::
 
-    sensor: s = [Q(p + n_p); p' + n_v],  Q(x) = q rint(x / q)
+    sensor: s = [p_m; v_m],  p_m = Q(p + n_p),  Q(x) = q rint(x / q)
+            v_m[k] = (p_m[k] - p_m[k-W]) / (W T) + n_v    the SDK's windowed estimate
     plant:  u = F + F_ol[j] - e[k] K_co x;  x <- [A | B] [x; u]
 """
 
@@ -23,18 +24,41 @@ from softnash_study.servo.kernel import servo_kernel
 
 
 @njit(cache=True, nogil=True)
-def measure_kernel(xu, noise, noisy, q, m, state_row):
-    """Sensor reading ``m`` (B, 6) from the true state ``xu[:, :6]``; also written to ``state_row``."""
+def measure_kernel(xu, noise, noisy, q, k, ring, WT, m, state_row):
+    """Sensor reading ``m`` (B, 6) at step ``k`` from the true state ``xu[:, :6]``; also written to ``state_row``.
+
+    The position is the encoder's reading ``p_m = Q(p + n_p)``.  The velocity is what the SDK
+    reports (``dhdGetLinearVelocity``, DHD_VELOCITY_WINDOWING): it differences the positions it
+    reads, so it is the windowed estimate of the *measured* positions, noise and quantisation
+    included (control/estimator.py), plus the protocol's extra velocity noise ``n_v``::
+
+        v_m[k] = (p_m[k] - p_m[k - W]) / (W T) + n_v,    W T = ``WT``
+
+    ``ring`` (B, W, 3) holds the last ``W`` measured positions, slot ``k mod W`` = step ``k - W``
+    (read, then overwritten with ``p_m[k]``); at ``k = 0`` every slot gets ``p_m[0]`` (the oldest
+    sample stands in before a full window: the trial starts at rest).
+    """
     inv_q = 1.0 / q if q > 0 else 0.0
+    W = ring.shape[1]
+    slot = k % W
     for b in range(xu.shape[0]):
-        for i in range(6):
-            v = xu[b, i]
+        for i in range(3):
+            p = xu[b, i]
             if noisy:
-                v = v + noise[b, i]
-            if i < 3 and q > 0:
-                v = np.rint(v * inv_q) * q
-            m[b, i] = v
-            state_row[b, i] = v
+                p = p + noise[b, i]
+            if q > 0:
+                p = np.rint(p * inv_q) * q
+            if k == 0:
+                for j in range(W):
+                    ring[b, j, i] = p
+            v = (p - ring[b, slot, i]) / WT
+            ring[b, slot, i] = p
+            if noisy:
+                v = v + noise[b, 3 + i]
+            m[b, i] = p
+            m[b, 3 + i] = v
+            state_row[b, i] = p
+            state_row[b, 3 + i] = v
 
 
 
@@ -69,9 +93,9 @@ def advance_kernel(F, F_ol, env, k, deviating, K_co, AB, xu, hist_row):
 
 
 @njit(cache=True, nogil=True)
-def run_steps(k0, k1, c_chunk, c_start, F_ol, w_start, noise, noisy, q, xu, m, state, G_s, fade, max_force, max_f2,
-              max_v2, k_uh, F, fc, uh, step_flags, fault, base_flags, env, any_env, K_co, AB, hist, force, force_cmd,
-              flags, target, sums, pmode, target_velocity, po, pc):
+def run_steps(k0, k1, c_chunk, c_start, F_ol, w_start, noise, noisy, q, ring, WT, xu, m, state, G_s, fade,
+              max_force, max_f2, max_v2, k_uh, F, fc, uh, step_flags, fault, base_flags, env, any_env, K_co, AB,
+              hist, force, force_cmd, flags, target, sums, pmode, target_velocity, po, pc):
     """Steps ``k0 .. k1-1`` of a batch (within one servo chunk and one participant chunk).
 
     ``sums`` (B, 3) accumulates, from the samples as recorded, ``sum ||p - q||^2``,
@@ -79,7 +103,7 @@ def run_steps(k0, k1, c_chunk, c_start, F_ol, w_start, noise, noisy, q, xu, m, s
     """
     any_fault = False
     for k in range(k0, k1):
-        measure_kernel(xu, noise[k - w_start], noisy, q, m, state[k])
+        measure_kernel(xu, noise[k - w_start], noisy, q, k, ring, WT, m, state[k])
         if servo_kernel(m, G_s, c_chunk[k - c_start], fade[k], max_force, max_f2, max_v2, k_uh, False, F, fc, uh,
                         step_flags, fault, pmode, target, target_velocity, k, po, pc):
             any_fault = True
