@@ -17,13 +17,14 @@ app.add_typer(protocol_app, name="protocol")
 def validate(protocol: ProtocolArg) -> None:
     """Check a protocol file and print a short summary (exit 2 with a one-line error when invalid)."""
     from softnash_study.config.protocol import load_protocol
+    from softnash_study.config.duration import procedure_lines, session_duration
     from softnash_study.control import compute_gains
 
     from softnash_study.questionnaires import load_questionnaires
 
     lp = load_protocol(protocol)
     gains = compute_gains(lp.protocol)  # also checks the controller model is usable
-    load_questionnaires(lp.protocol.questionnaires, base_dir=protocol.resolve().parent)  # and the item files
+    qs = load_questionnaires(lp.protocol.questionnaires, base_dir=protocol.resolve().parent)  # and the item files
     p = lp.protocol
     typer.echo(f"{lp.path}: valid protocol (schema {p.schema_version})")
     typer.echo(f"  study          {p.study.name} (seed {p.study.seed})")
@@ -34,7 +35,12 @@ def validate(protocol: ProtocolArg) -> None:
     typer.echo(f"  force limit    {p.safety.max_force_N:g} N")
     typer.echo(f"  value function {p.controller.value_function}")
     typer.echo(f"  questionnaires {', '.join(q.name for q in p.questionnaires) or 'none'}")
+    for line in procedure_lines(p):
+        typer.echo(line)
     typer.echo(f"  sha256         {lp.sha256}")
+    typer.echo("  planned session, one trial per mode:")
+    for line in session_duration(p, questionnaire_items={q.name: q.n_items for q in qs}).lines():
+        typer.echo("  " + line)
     for m in gains.modes:
         for w in m.warnings:
             typer.echo(f"Warning: {w}", err=True)

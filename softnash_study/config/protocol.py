@@ -30,6 +30,8 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 from softnash_study.config.contrasts import Analysis, check_against_modes
 from softnash_study.config.device import Device, Omega6Device, SimDevice  # noqa: F401  (re-exported)
 from softnash_study.config.lsl import Lsl
+from softnash_study.config.participant_info import ParticipantInfoForm
+from softnash_study.config.procedure import Breaks, Familiarization, check_practice_modes
 from softnash_study.config.protocol_base import Range, _Model, _ordered_range
 from softnash_study.config.start import GoToStart
 from softnash_study.config.tuning import Tuning
@@ -384,6 +386,9 @@ class Protocol(_Model):
     tuning: Optional[Tuning] = Field(None, description="Online tuning of tau per participant (docs/tuning.md); absent: fixed modes only.")
     start: Optional[GoToStart] = None  # null: GoToStart() (radius 10 mm, a 1 N guiding spring)
     analysis: Optional[Analysis] = Field(None, description="Planned contrasts (softnash power, docs/power.md).")
+    participant_info: Optional[ParticipantInfoForm] = Field(None, description="Form asked at the start of a new session.")
+    familiarization: Optional[Familiarization] = Field(None, description="Practice trials before the first trial.")
+    breaks: Optional[Breaks] = Field(None, description="Rests between measured trials.")
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "Protocol":
@@ -396,6 +401,7 @@ class Protocol(_Model):
             raise ValueError(
                 f"safety.max_force_N must not exceed the {self.device.backend} limit of {limit} N, got {self.safety.max_force_N}"
             )
+        check_practice_modes(self.familiarization, names, fade_s=self.trial.fade_in_s + self.trial.fade_out_s)
         q = [r.name for r in self.questionnaires]
         for j, name in enumerate(q):
             if name in q[:j]:
