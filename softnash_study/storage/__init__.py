@@ -10,6 +10,7 @@ Modules, by job (each imports only those above it)::
     layout   names, required attributes, compression, attribute values; Event, PlannedTrial
     checks   validation of what a caller asks to write
     verify   opening for reading, structure checks (verify_file)
+    procedure  practice trials (/practice) and participant information (/participant)
     read     read_participant, session_state (the resume rules)
     write    create_participant_file, commit_trial, commit_questionnaires, append_events,
              retire_trial, write_participant
@@ -20,6 +21,9 @@ This package re-exports the public names; callers use ``storage.commit_trial`` e
 from softnash_study.storage.atomic import lock_holder, lock_path, participant_lock, tmp_path
 from softnash_study.storage.journal import journal_path
 from softnash_study.storage.layout import ABORTED_NAME, EVENT_KINDS, Event, PlannedTrial
+from softnash_study.storage.procedure import (
+    ParticipantInfo, PracticeSlot, PracticeState, commit_practice, commit_practice_questionnaires, practice_state,
+)
 from softnash_study.storage.read import ParticipantData, SessionState, StoredTrial, read_participant, session_state
 from softnash_study.storage.verify import verify_file
 from softnash_study.storage.write import (
@@ -32,8 +36,10 @@ from softnash_study.storage.write import (
 )
 
 __all__ = [
-    "ABORTED_NAME", "EVENT_KINDS", "Event", "ParticipantData", "PlannedTrial", "SessionState", "StoredTrial",
-    "append_events", "commit_questionnaires", "commit_trial", "create_participant_file", "journal_path", "lock_holder", "lock_path",
+    "ABORTED_NAME", "EVENT_KINDS", "Event", "ParticipantData", "ParticipantInfo", "PlannedTrial", "PracticeSlot",
+    "PracticeState", "SessionState", "StoredTrial", "append_events", "commit_practice",
+    "commit_practice_questionnaires", "commit_questionnaires", "commit_trial", "create_participant_file",
+    "journal_path", "lock_holder", "lock_path", "practice_state",
     "participant_lock", "read_participant", "retire_trial", "session_state", "tmp_path", "verify_file",
     "write_participant",
 ]

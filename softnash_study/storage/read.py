@@ -18,6 +18,9 @@ from softnash_study.storage.layout import (
     ABORTED_ATTRS, ABORTED_NAME, ALL_FIELDS, Event, NO_TRIAL, PlannedTrial, QUESTIONNAIRE_ATTRS, TRIAL_ATTRS,
     _attrs_dict,
 )
+from softnash_study.storage.procedure import (
+    PRACTICE_ABORTED, PRACTICE_GROUP, ParticipantInfo, PracticeSlot, read_participant_info, read_practice_plan,
+)
 from softnash_study.storage.verify import _check_structure, _open_read
 
 
@@ -122,7 +125,9 @@ class ParticipantData:
     """Everything in a participant file except the samples (see :meth:`StoredTrial.load_samples`).
 
     ``trials`` are the groups of ``/trials`` sorted by trial index; ``aborted`` the
-    earlier attempts kept in ``/aborted`` (sorted by index, then attempt).
+    earlier attempts kept in ``/aborted`` (sorted by index, then attempt).  ``practice``,
+    ``practice_aborted`` and ``practice_plan`` are the familiarization (``/practice``),
+    ``info`` the participant information (``/participant``, None when the file has none).
     """
 
     path: Path
@@ -138,6 +143,10 @@ class ParticipantData:
     events: list[Event]
     trials: list[StoredTrial]
     aborted: list[StoredTrial] = field(default_factory=list)
+    practice: list[StoredTrial] = field(default_factory=list)
+    practice_aborted: list[StoredTrial] = field(default_factory=list)
+    practice_plan: list[PracticeSlot] = field(default_factory=list)
+    info: Optional[ParticipantInfo] = None
 
     def trial(self, trial_index: int) -> Optional[StoredTrial]:
         """The stored trial at a schedule position, or None."""
@@ -185,6 +194,16 @@ def _read_events(f: h5py.File) -> list[Event]:
             for t, k, i, x in zip(times, kinds, idx, texts)]
 
 
+def _read_attempts(f: h5py.File, group: str, path: Path) -> list[StoredTrial]:
+    """The earlier attempts under ``/aborted`` (or ``/practice_aborted``), sorted by index, then attempt."""
+    out = []
+    for name, g in (f[group].items() if group in f else []):
+        t = _read_trial(g, path=path)
+        t.key = name
+        out.append((t.trial_index, int(ABORTED_NAME.match(name).group("k")), t))
+    return [t for _, _, t in sorted(out, key=lambda x: x[:2])]
+
+
 def read_participant(path: PathLike) -> ParticipantData:
     """Read a participant file (everything but the samples, which load lazily).
 
@@ -197,13 +216,7 @@ def read_participant(path: PathLike) -> ParticipantData:
         try:
             attrs = _attrs_dict(f)
             trials = sorted((_read_trial(g, path=path) for g in f["trials"].values()), key=lambda t: t.trial_index)
-            aborted = []
-            if "aborted" in f:
-                for name, g in f["aborted"].items():
-                    t = _read_trial(g, path=path)
-                    t.key = name
-                    aborted.append((t.trial_index, int(ABORTED_NAME.match(name).group("k")), t))
-            aborted.sort(key=lambda x: x[:2])
+            aborted = _read_attempts(f, "aborted", path)
             prot = f["protocol"]
             return ParticipantData(
                 path=path, participant=str(attrs["participant"]), attrs=attrs,
@@ -211,7 +224,11 @@ def read_participant(path: PathLike) -> ParticipantData:
                 software_version=str(attrs["software_version"]), simulated=bool(attrs.get("simulated", False)),
                 schedule=[(p.mode, p.seed) for p in _schedule(f)], schedule_meta=_attrs_dict(f["schedule"]),
                 device={k[len("device_"):]: v for k, v in attrs.items() if k.startswith("device_")},
-                events=_read_events(f), trials=trials, aborted=[t for _, _, t in aborted])
+                events=_read_events(f), trials=trials, aborted=aborted,
+                practice=sorted((_read_trial(g, path=path) for g in f.get(PRACTICE_GROUP, {}).values()),
+                                key=lambda t: t.trial_index),
+                practice_aborted=_read_attempts(f, PRACTICE_ABORTED, path), practice_plan=read_practice_plan(f),
+                info=read_participant_info(f))
         except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
             raise StorageError(f"{path}: damaged ({_one_line(exc)})") from None
 

@@ -161,7 +161,9 @@ def _structure_problems(f: h5py.File, *, deep: bool = True) -> list[str]:
                 out.append(f"damaged: unexpected /aborted/{name}")
                 continue
             out += _trial_problems(g, where=f"/aborted/{name}", expect_key=m.group("key"))
-    return out
+    from softnash_study.storage.procedure import practice_problems
+
+    return out + practice_problems(f, _trial_problems)
 
 
 def _check_structure(f: h5py.File, path: Path, *, deep: bool = True) -> None:

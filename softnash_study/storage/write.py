@@ -173,7 +173,13 @@ def _store_trial(f: h5py.File, record: TrialRecord, arrays: dict[str, np.ndarray
             _move_to_aborted(f, key, reason="incomplete attempt, run again")
         else:
             del trials[key]
-    g = trials.create_group(key)
+    _write_trial_group(trials, record, arrays, questionnaires, filters=filters)
+
+
+def _write_trial_group(parent: h5py.Group, record: TrialRecord, arrays: dict[str, np.ndarray],
+                       questionnaires: dict[str, QuestionnaireResult], *, filters: dict[str, Any]) -> h5py.Group:
+    """Create ``parent/<NN>_<MODE>`` with the record's attributes, sample datasets and questionnaires."""
+    g = parent.create_group(record.key)
     n = int(arrays["time"].shape[0])
     g.attrs["mode"] = record.mode
     g.attrs["kind"] = record.kind
@@ -195,6 +201,7 @@ def _store_trial(f: h5py.File, record: TrialRecord, arrays: dict[str, np.ndarray
     write_external(g, record.external, filters)
     for q in questionnaires.values():
         _write_questionnaire(g, q)
+    return g
 
 
 def _copy_except(src: h5py.Group, dst: h5py.Group, drop: set[str]) -> None:
@@ -300,25 +307,32 @@ def _write_new(path: Path, fill: Callable[[h5py.File], None], *, overwrite: bool
 def create_participant_file(path: PathLike, *, participant: str, loaded_protocol: Any,
                             schedule_trials: list[tuple[str, int]], schedule_meta: dict[str, Any],
                             simulated: bool, device: dict[str, Any], compression: Optional[str] = "gzip",
-                            compression_level: Optional[int] = None, attrs: Optional[dict[str, Any]] = None) -> None:
+                            compression_level: Optional[int] = None, attrs: Optional[dict[str, Any]] = None,
+                            practice_plan=None, participant_info=None) -> None:
     """Create an empty participant file (root attributes, /protocol, /schedule, /events).
 
     ``attrs``: more root attributes (e.g. ``blind``), not the layout's own.
     ``compression`` (and ``compression_level``) are recorded in the file and used by
-    later commits called with ``compression="auto"``.  Refuses to overwrite an
-    existing file (:class:`InputError` naming it).
+    later commits called with ``compression="auto"``.  ``practice_plan`` ``[(mode, seed,
+    duration_s)]`` creates ``/practice``, ``participant_info`` (a
+    :class:`~softnash_study.storage.procedure.ParticipantInfo`) ``/participant``.  Refuses
+    to overwrite an existing file (:class:`InputError` naming it).
     """
+    from softnash_study.storage.procedure import check_participant_info, check_practice_plan, write_procedure
+
     path = Path(path)
     schedule = _check_common(participant=participant, loaded_protocol=loaded_protocol, schedule_trials=schedule_trials,
                              schedule_meta=schedule_meta, simulated=simulated, device=device)
     _filters(compression, compression_level)
     extra = _validate_attrs(attrs, what="attrs", reserved=REQUIRED_ROOT_ATTRS + ("modified", "simulated", "study"))
+    plan, info = check_practice_plan(practice_plan), check_participant_info(participant_info)
 
     def fill(f: h5py.File) -> None:
         _write_root(f, participant=participant, loaded_protocol=loaded_protocol, schedule=schedule,
                     schedule_meta=schedule_meta or {}, simulated=bool(simulated), device=device or {},
                     compression=compression, level=compression_level)
         _set_attrs(f, extra, what="attrs")
+        write_procedure(f, practice_plan=plan, participant_info=info)
 
     _write_new(path, fill, overwrite=False)
 
@@ -435,13 +449,20 @@ def write_participant(path: PathLike, *, participant: str, loaded_protocol: Any,
                       device: dict[str, Any],
                       trials: list[tuple[TrialRecord, dict[str, QuestionnaireResult]]],
                       events: Optional[list[Event]] = None, compression: Optional[str] = "lzf",
-                      compression_level: Optional[int] = None, overwrite: bool = False) -> None:
+                      compression_level: Optional[int] = None, overwrite: bool = False, practice_plan=None,
+                      practice: Optional[list[TrialRecord]] = None, participant_info=None) -> None:
     """Write a whole participant (root, schedule and all trials) in one atomic write.
 
     Used by the study simulator.  Trials are stored in the given order with the
     rules of :func:`commit_trial`.  Refuses to replace an existing file unless
-    ``overwrite=True`` (then the old file is replaced atomically).
+    ``overwrite=True`` (then the old file is replaced atomically).  ``practice_plan``,
+    ``practice`` (its practice trials) and ``participant_info`` as in
+    :func:`create_participant_file` and :func:`~softnash_study.storage.procedure.commit_practice`.
     """
+    from softnash_study.storage.procedure import (
+        check_participant_info, check_practice_plan, store_practice, write_procedure,
+    )
+
     path = Path(path)
     schedule = _check_common(participant=participant, loaded_protocol=loaded_protocol, schedule_trials=schedule_trials,
                              schedule_meta=schedule_meta, simulated=simulated, device=device)
@@ -455,6 +476,8 @@ def write_participant(path: PathLike, *, participant: str, loaded_protocol: Any,
         rec, qs = item
         checked.append((rec, _check_record(rec), _check_questionnaires(qs, what=f"trials[{i}] questionnaires")))
     evs = _check_events(events or [])
+    plan, info = check_practice_plan(practice_plan), check_participant_info(participant_info)
+    practice_arrays = [(rec, _check_record(rec)) for rec in practice or []]
 
     def fill(f: h5py.File) -> None:
         _write_root(f, participant=participant, loaded_protocol=loaded_protocol, schedule=schedule,
@@ -462,6 +485,9 @@ def write_participant(path: PathLike, *, participant: str, loaded_protocol: Any,
                     compression=compression, level=compression_level)
         for rec, arrays, qs in checked:
             _store_trial(f, rec, arrays, qs, keep_previous_attempt=True, filters=filters, path=path)
+        write_procedure(f, practice_plan=plan, participant_info=info)
+        for rec, arrays in practice_arrays:
+            store_practice(f, rec, arrays, {}, filters=filters, path=path)
         _append_events(f, evs)
 
     _write_new(path, fill, overwrite=overwrite)
