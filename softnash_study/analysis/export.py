@@ -103,7 +103,8 @@ def _check_not_input(path: Path, inputs: Sequence[Path], what: str) -> None:
 
 
 def sample_csv_name(row: dict[str, Any]) -> str:
-    return f"{row['participant']}_{row['trial']:02d}_{row['mode']}.csv"
+    practice = "practice_" if row.get("practice") else ""
+    return f"{row['participant']}_{practice}{row['trial']:02d}_{row['mode']}.csv"
 
 
 def write_samples_csv(path: Path, row: dict[str, Any], samples: dict[str, np.ndarray]) -> None:
@@ -180,7 +181,7 @@ def _is_hdf5(path: Path) -> bool:
 
 def export(data: Sequence[Path | str], *, out: Path | str = "trials.csv", samples_dir: Optional[Path | str] = None,
            include_incomplete: bool = False, exclude_fades: bool = False, allow_mixed: bool = False,
-           force: bool = False) -> ExportResult:
+           force: bool = False, include_practice: bool = False, with_info: bool = False) -> ExportResult:
     """Write the trial CSV ``out``, its sidecar ``out`` with suffix ``.json`` and optionally per-trial sample CSVs.
 
     Raises
@@ -227,7 +228,8 @@ def export(data: Sequence[Path | str], *, out: Path | str = "trials.csv", sample
     if sdir is not None:
         sdir.mkdir(parents=True, exist_ok=True)
     table = load_study(inputs, include_incomplete=include_incomplete, exclude_fades=exclude_fades,
-                       allow_mixed=allow_mixed, on_samples=sink if sdir is not None else None)
+                       allow_mixed=allow_mixed, include_practice=include_practice, with_info=with_info,
+                       on_samples=sink if sdir is not None else None)
     if not table.rows:
         which = "trials" if include_incomplete else "complete trials (--include-incomplete adds aborted ones)"
         raise InputError(f"nothing to export: no {which} in {len(table.files)} readable file(s)")

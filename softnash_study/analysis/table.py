@@ -62,6 +62,8 @@ class StudyTable:
     exclusions: list[dict[str, Any]] = field(default_factory=list)  #: see analysis.exclusions
     allow_mixed: bool = False
     simulated_participants: list[str] = field(default_factory=list)
+    include_practice: bool = False  #: practice rows (column ``practice``) were read
+    info_columns: list[str] = field(default_factory=list)  #: ``info_<field>`` columns (``with_info``)
 
     @property
     def participants(self) -> list[str]:
@@ -75,15 +77,17 @@ class StudyTable:
     def columns(self) -> list[str]:
         extra = [q for q in self.questionnaires if q not in ("soas", "tlx")]
         return BASE_COLUMNS + extra + self.item_columns + TAIL_COLUMNS + (
-            ["protocol_sha256"] if self.allow_mixed else [])
+            ["protocol_sha256"] if self.allow_mixed else []) + (
+            ["practice"] if self.include_practice else []) + self.info_columns
 
     def normalisation_text(self) -> str:
         """One sentence: over which trials BalancedScore was min-max normalised."""
         n_bs = sum(1 for r in self.rows if _finite(r["balanced_score"]))
         which = "complete and incomplete" if self.include_incomplete else "complete"
         window = "the fade windows excluded" if self.exclude_fades else "whole trials"
+        practice = "; practice trials not normalised" if self.include_practice else ""
         return (f"BalancedScore min-max normalised over the {n_bs} exported {which} trials "
-                f"({len(self.participants)} participants: {', '.join(self.participants)}; {window})")
+                f"({len(self.participants)} participants: {', '.join(self.participants)}; {window}{practice})")
 
     def meta(self) -> dict[str, Any]:
         """Provenance, normalisation and exclusions: the JSON sidecar of the CSV."""
@@ -114,6 +118,8 @@ class StudyTable:
             "metrics_window": "fade windows excluded" if self.exclude_fades else "whole trial",
             "mode_order": self.mode_order,
             "columns": self.columns,
+            "include_practice": self.include_practice,
+            "info_columns": self.info_columns,
             "notes": self.notes,
         }
 
@@ -274,11 +280,13 @@ def _trial_row(pid: str, trial, m, pdata, *, sha: str, device: str, path: Path) 
             "rms_mm": m.rms_mm, "conflict_J": m.conflict_J, "assist_Ns": m.assist_Ns, "nfi": m.nfi,
             "balanced_score": float("nan"), "n_samples_used": m.n_used, "simulated": bool(pdata.simulated),
             "device": device, "seed": int(trial.seed) if trial.seed is not None else None, "protocol_sha256": sha,
-            "scripted": None, "file": str(path)}
+            "scripted": None, "file": str(path), "practice": False}
 
 
-def _read_file(c: _Collector, path: Path, *, include_incomplete: bool, exclude_fades: bool, on_samples) -> None:
+def _read_file(c: _Collector, path: Path, *, include_incomplete: bool, exclude_fades: bool, on_samples,
+               include_practice: bool = False, with_info: bool = False) -> None:
     """Add one participant file's trials to ``c`` (or record why it is skipped)."""
+    from softnash_study.analysis.procedure_rows import info_cells, trials_to_export
     from softnash_study.storage import read_participant
 
     try:
@@ -299,17 +307,18 @@ def _read_file(c: _Collector, path: Path, *, include_incomplete: bool, exclude_f
     sha, device = str(pdata.protocol_sha256 or ""), _device_of(pdata)
     qseen = tuple(dict.fromkeys(q for t in pdata.trials if t.complete for q in t.questionnaires))
     c.exclusions += trial_exclusions(pdata, include_incomplete=include_incomplete, questionnaires=qseen)
-    for trial in sorted(pdata.trials, key=lambda t: t.trial_index):
+    info = info_cells(pdata) if with_info else {}
+    for trial, practice in trials_to_export(pdata, include_practice=include_practice):
         if not trial.complete and not include_incomplete:
             continue
-        where = f"{path}:/trials/{trial.key}"
+        where = f"{path}:{trial.group}"
         try:
             samples = trial.load_samples(None if on_samples else list(METRIC_FIELDS))
             m = trial_metrics(samples, dt=_dt_of(trial), exclude_fades=exclude_fades)
         except (SoftNashError, OSError, KeyError, ValueError) as exc:
             c.skipped.append(Skipped(where, _one_line(exc)))
             continue
-        row = _trial_row(pid, trial, m, pdata, sha=sha, device=device, path=path)
+        row = {**_trial_row(pid, trial, m, pdata, sha=sha, device=device, path=path), "practice": practice, **info}
         c.add_questionnaires(row, trial)
         if m.n_nonfinite:
             c.notes.append(f"{where}: {m.n_nonfinite} samples with non-finite values left out of the metrics")
@@ -330,7 +339,7 @@ def _check_protocols(c: _Collector, allow_mixed: bool) -> None:
 
 
 def load_study(data: Sequence[Path | str], *, include_incomplete: bool = False, exclude_fades: bool = False,
-               allow_mixed: bool = False,
+               allow_mixed: bool = False, include_practice: bool = False, with_info: bool = False,
                on_samples: Optional[Callable[..., None]] = None) -> StudyTable:
     """Read the files in ``data`` and compute one row per trial.
 
@@ -338,7 +347,9 @@ def load_study(data: Sequence[Path | str], *, include_incomplete: bool = False, 
     computes the metrics without the samples flagged ``FLAG_FADING``; ``allow_mixed``
     combines files of different protocols; ``on_samples(row, samples, trial)`` is called for each
     row with its raw samples (``--samples``).  ``balanced_score`` is normalised over the rows
-    returned (:func:`softnash_study.analysis.metrics.balanced_scores`).
+    returned (:func:`softnash_study.analysis.metrics.balanced_scores`).  ``include_practice`` adds the
+    practice trials (column ``practice``, no BalancedScore) and ``with_info`` the participant information
+    (``info_<field>``, identifying fields never); see :mod:`softnash_study.analysis.procedure_rows`.
 
     Raises
     ------
@@ -347,18 +358,22 @@ def load_study(data: Sequence[Path | str], *, include_incomplete: bool = False, 
     StorageError
         No file could be read.
     """
+    from softnash_study.analysis.procedure_rows import info_columns
+
     files = collect_inputs(data)
     c = _Collector()
     for path in files:
-        _read_file(c, path, include_incomplete=include_incomplete, exclude_fades=exclude_fades, on_samples=on_samples)
+        _read_file(c, path, include_incomplete=include_incomplete, exclude_fades=exclude_fades, on_samples=on_samples,
+                   include_practice=include_practice, with_info=with_info)
     if not c.read_ok:
         names = "; ".join(f"{s.path}: {s.reason}" for s in c.skipped)
         raise StorageError(f"no readable data file among {len(files)} input(s) ({names})")
     _check_protocols(c, allow_mixed)
-    bs = balanced_scores([r["rms_mm"] for r in c.rows], [r["conflict_J"] for r in c.rows])
-    for r, b in zip(c.rows, bs):
+    measured = [r for r in c.rows if not r["practice"]]  # practice rows get none (procedure_rows)
+    bs = balanced_scores([r["rms_mm"] for r in measured], [r["conflict_J"] for r in measured])
+    for r, b in zip(measured, bs):
         r["balanced_score"] = float(b)
-    c.rows.sort(key=lambda r: (r["participant"], r["trial"]))
+    c.rows.sort(key=lambda r: (r["participant"], not r["practice"], r["trial"]))
     c.exclusions.sort(key=lambda r: (r["participant"], r["trial"]))
     order = [m[0] for m in c.protocol_modes]
     kind = {m[0]: m[1] for m in c.protocol_modes}
@@ -374,4 +389,5 @@ def load_study(data: Sequence[Path | str], *, include_incomplete: bool = False, 
                       protocol_sha256=[s for s in c.sha_files if s], software_versions=c.versions,
                       study_names=c.studies, include_incomplete=include_incomplete, exclude_fades=exclude_fades,
                       notes=c.notes, exclusions=c.exclusions, allow_mixed=allow_mixed,
-                      simulated_participants=sorted(c.simulated))
+                      simulated_participants=sorted(c.simulated), include_practice=include_practice,
+                      info_columns=info_columns(c.rows))

@@ -26,6 +26,10 @@ def export_cmd(
                                                                     "(adds a protocol_sha256 column).")] = False,
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing CSV, sidecar or sample CSVs "
                                                         "(never an HDF5 file).")] = False,
+    include_practice: Annotated[bool, typer.Option("--include-practice", help="Also export the familiarization's "
+                                                   "practice trials (adds a practice column).")] = False,
+    with_info: Annotated[bool, typer.Option("--with-info", help="Add one info_<field> column per field of the "
+                                            "participant information (identifying fields never).")] = False,
 ) -> None:
     """Write one CSV row per complete trial: metrics, questionnaire scores and items (see docs/metrics.md).
 
@@ -35,7 +39,8 @@ def export_cmd(
     from softnash_study.analysis.export import export
 
     res = export(data, out=out, samples_dir=samples, include_incomplete=include_incomplete,
-                 exclude_fades=exclude_fades, allow_mixed=allow_mixed, force=force)
+                 exclude_fades=exclude_fades, allow_mixed=allow_mixed, force=force,
+                 include_practice=include_practice, with_info=with_info)
     for s in res.skipped:
         warn(f"skipped {s.path}: {s.reason}")
     typer.echo(f"wrote {res.out} ({res.n_rows} trials from {res.n_files} file(s)) and {res.sidecar}")

@@ -125,13 +125,60 @@ def _run_group(args) -> tuple[list[dict], dict]:
                 rec.attrs["device_backend"] = "sim"
                 out.append({"participant": spec.participant, "trial": rec.trial_index, "mode": rec.mode,
                             "tau": rec.tau, "complete": rec.complete, **summ})
-            pending.append(writer.submit(_write_sub, loaded, sub, specs, records, data_dir, meta, answers, compression))
+            t0 = time.perf_counter()
+            practice = _simulate_practice(p, sub, dtype=np.dtype(dtype_name), progress=progress)
+            t_sim += time.perf_counter() - t0
+            pending.append(writer.submit(_write_sub, loaded, sub, specs, records, data_dir, meta, answers, compression,
+                                         practice))
         for f in pending:
             t_write += f.result()
     return out, {"trials": sum(len(r.trials) for r in rows), "simulate_s": t_sim, "write_s": t_write}
 
 
-def _write_sub(loaded, rows, specs, records, data_dir, meta, answers, compression) -> float:
+def _simulate_practice(p, rows, *, dtype, progress) -> dict[str, tuple[list, list]]:
+    """Each participant's familiarization: ``{id: (plan [(mode, seed, duration_s)], records)}``.
+
+    The practice trials run through the same batch simulation as the trials (one batch per
+    practice duration), with the participant's own seeds (``config.procedure.practice_seed``).
+    """
+    from softnash_study.config.procedure import practice_plan, practice_protocol
+    from softnash_study.simulator.batch import TrialSpec, participant_seed, simulate_batch
+
+    fam = p.familiarization
+    if fam is None:
+        return {}
+    plans = {r.id: practice_plan(fam, study_seed=p.study.seed, participant=r.id, first_mode=r.trials[0].mode)
+             for r in rows}
+    records: dict[tuple[str, int], object] = {}
+    for duration in sorted({s.duration_s for plan in plans.values() for s in plan}):
+        specs = [TrialSpec(participant=pid, participant_seed=participant_seed(p.study.seed, pid), trial_index=s.index,
+                           mode=s.mode, trial_seed=s.seed)
+                 for pid, plan in plans.items() for s in plan if s.duration_s == duration]
+        for spec, rec in zip(specs, simulate_batch(practice_protocol(p, duration), specs, dtype=dtype,
+                                                   progress=progress)):
+            rec.attrs["device_backend"] = "sim"
+            records[(spec.participant, spec.trial_index)] = rec
+    return {pid: ([(s.mode, s.seed, s.duration_s) for s in plan], [records[(pid, s.index)] for s in plan])
+            for pid, plan in plans.items()}
+
+
+def _simulated_info(p, pid: str):
+    """A simulated participant's answers to the information form (marked simulated), or None."""
+    from softnash_study.clock import now_iso
+    from softnash_study.questionnaires.info import simulated_info
+    from softnash_study.simulator.batch import participant_seed
+    from softnash_study.storage import ParticipantInfo
+
+    form = p.participant_info
+    if form is None:
+        return None
+    values = simulated_info(form, seed=participant_seed(p.study.seed, pid), participant=pid)
+    return ParticipantInfo(values=values, fields=[f.name for f in form.fields],
+                           identifying=[f.name for f in form.fields if f.identifying], source="simulated",
+                           recorded=now_iso(), simulated=True)
+
+
+def _write_sub(loaded, rows, specs, records, data_dir, meta, answers, compression, practice) -> float:
     """Write the participant files of one sub-batch; returns the time it took."""
     from softnash_study import storage
 
@@ -145,7 +192,10 @@ def _write_sub(loaded, rows, specs, records, data_dir, meta, answers, compressio
                                   schedule_trials=[(t.mode, int(t.seed)) for t in r.trials],
                                   schedule_meta=dict(meta, sequence=int(r.sequence)), simulated=True,
                                   device={"backend": "sim", "model": "simulated stylus + participant"},
-                                  trials=by_pid[r.id], compression=compression)
+                                  trials=by_pid[r.id], compression=compression,
+                                  practice_plan=practice.get(r.id, ([], []))[0],
+                                  practice=practice.get(r.id, ([], []))[1],
+                                  participant_info=_simulated_info(loaded.protocol, r.id))
     return time.perf_counter() - t0
 
 
@@ -188,7 +238,11 @@ def simulate_study(loaded: LoadedProtocol, *, participants: int, data_dir: Path,
     meta = {"design": s.design, "schedule_seed": int(s.seed), "schedule_file": source, "pilot": False}
     n_modes = len(loaded.protocol.modes)
     groups = _group(rows, n_modes, batch_trials)
-    total = sum(len(r.trials) for r in rows) * loaded.protocol.trial.n_samples
+    from softnash_study.config.procedure import practice_samples
+
+    p = loaded.protocol
+    total = sum(len(r.trials) for r in rows) * p.trial.n_samples + \
+        len(rows) * practice_samples(p.familiarization, p.trial.sample_rate_hz)
     if workers == 0:
         workers = min(os.cpu_count() or 1, len(groups))
     workers = max(1, min(workers, len(groups)))
