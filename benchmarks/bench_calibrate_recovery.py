@@ -3,10 +3,9 @@
 A target table is simulated at known values of the free parameters with the same common
 random numbers the fit uses; the fit starts from the protocol's own values and must come
 back to the known values within +-2 sd of its sensitivity.  Trials are shortened
-(``--seconds``, default 10 s instead of 60 s) so that the run takes minutes; everything
-else is the paper's protocol.  Prints the time, the evaluation count and the recovery.
+(``--seconds``; default 60 s, the paper's own length); everything else is the paper's protocol.  Prints the time, the evaluation count and the recovery.
 
-    python benchmarks/bench_calibrate_recovery.py [--seconds 10] [--budget 30] [--participants 3]
+    python benchmarks/bench_calibrate_recovery.py [--seconds 60] [--budget 30] [--participants 3] [--workers 0]
 """
 
 from __future__ import annotations
@@ -30,10 +29,11 @@ TRUTH = [1.6, 9.0, 300.0]  # the protocol's own values: 1.05, 4.5, 600
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--budget", type=int, default=30)
     ap.add_argument("--participants", type=int, default=3)
     ap.add_argument("--studies", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=0, help="dask worker processes (0: one per core; 1: no dask)")
     a = ap.parse_args()
     d = Path(tempfile.mkdtemp(prefix="calib-recovery-"))
     text = (ROOT / "protocols" / "softnash-omega6.yaml").read_text()
@@ -49,11 +49,11 @@ def main() -> None:
     (d / "targets.csv").write_text("\n".join(rows) + "\n")
     res = calibrate(d / "paper.yaml", target=d / "targets.csv", free=FREE, studies=a.studies,
                     participants=a.participants, seed=11, budget=a.budget, out=d / "calibrated.yaml",
-                    hold_out=["nfi", "balanced_score"])
+                    hold_out=["nfi", "balanced_score"], workers=a.workers)
     print(f"paper protocol, {len(lp.protocol.modes)} modes, {a.seconds:g} s trials, {a.studies} x {a.participants} "
           f"participants; target table {t_target:.1f} s (includes compilation)")
     print(f"calibration: {res.wall_s:.1f} s, {res.requested} optimiser evaluations + "
-          f"{res.evaluations - res.requested} for the sensitivity, loss {res.loss:.4g}")
+          f"{res.evaluations - res.requested} for the sensitivity on {res.where}, loss {res.loss:.4g}")
     ok = True
     for j, (p, true) in enumerate(zip(res.problem.params, TRUTH)):
         v, sd = res.values[p.path], res.sensitivity.sd_unit[j]

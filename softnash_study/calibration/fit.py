@@ -69,22 +69,21 @@ def make_plan(loaded: LoadedProtocol, *, studies: int, participants: int, seed: 
 def simulate_means(protocol: Protocol, plan: Plan, *, batch_trials: int = 24) -> dict[tuple[str, str], tuple]:
     """``{(mode, metric): (mean of participant means, their SE, number of participants)}`` pooled over the studies.
 
+    Every trial runs through the metrics-only fast path of ``softnash power``
+    (:func:`softnash_study.simulator.fastpath.simulate_metrics`: the servo step, safety layer,
+    simulated participant and metrics of ``softnash simulate``, without sample records).
     BalancedScore is normalised within each simulated study (as in ``softnash analyze``).
     """
     from softnash_study.analysis.metrics import balanced_scores
     from softnash_study.control.modes import compute_gains
-    from softnash_study.simulator.batch import simulate_batch
+    from softnash_study.simulator.fastpath import simulate_metrics
 
     gains = compute_gains(protocol)
     pmeans: dict[tuple[str, str], list[float]] = {}
     for specs in plan.studies:
-        rows: list[dict] = []
-        for i in range(0, len(specs), batch_trials):
-            chunk = specs[i:i + batch_trials]
-            summ: list[dict] = []
-            recs = simulate_batch(protocol, chunk, gains=gains, summaries=summ)
-            rows += [dict(s, participant=sp.participant, mode=sp.mode, complete=r.complete)
-                     for sp, r, s in zip(chunk, recs, summ)]
+        sums = simulate_metrics(protocol, specs, gains=gains, batch=batch_trials)
+        rows = [{"participant": sp.participant, "mode": sp.mode, "complete": m.complete, "rms_mm": m.rms_mm,
+                 "conflict_J": m.conflict_J, "nfi": m.nfi} for sp, m in zip(specs, sums)]
         bs = balanced_scores(np.array([r["rms_mm"] for r in rows]), np.array([r["conflict_J"] for r in rows]))
         for r, b in zip(rows, bs):
             r["balanced_score"] = float(b)
@@ -103,6 +102,74 @@ def simulate_means(protocol: Protocol, plan: Plan, *, batch_trials: int = 24) ->
         se = float(a.std(ddof=1) / math.sqrt(len(a))) if len(a) > 1 else math.nan
         out[key] = (float(a.mean()), se, len(a))
     return out
+
+
+class Evaluator:
+    """The simulated means of many protocols on one plan: in this process, or as tasks on Dask.
+
+    ``workers == 1`` and no ``scheduler``: in this process. Otherwise one task per protocol on
+    the cluster at ``scheduler`` or on a LocalCluster of ``workers`` processes (0: one per
+    core), as ``softnash power`` runs its studies. A result depends only on (protocol, plan),
+    so it is the same on any number of workers.
+    """
+
+    def __init__(self, plan: Plan, *, scheduler: Optional[str] = None, workers: int = 1):
+        self.plan = plan
+        self.scheduler = scheduler
+        self.workers = int(workers)
+        if self.workers < 0:
+            raise InputError(f"--workers: must be >= 0, got {workers}")
+        self._client = self._cluster = self._plan_f = None
+        self.n_workers = 1
+        self.note = ""
+        if not scheduler and self.workers == 0:
+            import importlib.util
+
+            if importlib.util.find_spec("distributed") is None:  # no 'power' extra: one process, same results
+                self.workers = 1
+                self.note = ("dask is not installed (the 'power' extra): the evaluations run in this process, "
+                             "one at a time")
+
+    @property
+    def local(self) -> bool:
+        return not self.scheduler and self.workers == 1
+
+    def _connect(self):
+        from softnash_study.simulator.cluster import check_workers, dask_client
+
+        self._client, self._cluster = dask_client(self.scheduler, self.workers, command="calibrate")
+        self.n_workers = check_workers(self._client, self.scheduler)
+        self._plan_f = self._client.scatter(self.plan, broadcast=True)
+
+    def connect(self) -> None:
+        """Reach the cluster now (a bad ``--scheduler`` fails before any evaluation); nothing when local."""
+        if not self.local and self._client is None:
+            self._connect()
+
+    def means(self, protocols: Sequence[Protocol]) -> list[dict]:
+        if self.local or len(protocols) == 0:
+            return [simulate_means(p, self.plan) for p in protocols]
+        self.connect()
+        futures = self._client.map(simulate_means, list(protocols), [self._plan_f] * len(protocols), pure=False)
+        try:
+            return self._client.gather(futures)
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+
+    def close(self) -> None:
+        if self._client is not None:
+            from softnash_study.simulator.cluster import close
+
+            close(self._client, self._cluster)
+            self._client = self._cluster = None
+
+    def __enter__(self) -> "Evaluator":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def loss_of(means: dict, table: TargetTable, fit_metrics: Sequence[str]) -> float:
@@ -181,6 +248,7 @@ class Problem:
     fit_metrics: tuple[str, ...]
     plan: Plan
     store: EvalStore
+    evaluator: Optional[Evaluator] = None  # None: in this process
     evaluations: int = 0  # new simulations made by this run
     lookups: int = 0
     best: float = math.inf
@@ -190,13 +258,24 @@ class Problem:
     def values(self, u) -> list[float]:
         return [p.from_unit(float(v)) for p, v in zip(self.params, u)]
 
-    def evaluate(self, u) -> dict:
-        e = self.store.get(u)
-        if e is None:
-            proto, _ = apply_values(self.loaded.protocol, self.params, self.values(u))
-            means = simulate_means(proto, self.plan)
-            e = self.store.put(u, means, loss_of(means, self.table, self.fit_metrics))
+    def prefetch(self, us) -> None:
+        """Simulate every point of ``us`` not yet in the store, all at once (on the cluster when there is one)."""
+        todo: dict[tuple, np.ndarray] = {}
+        for u in us:
+            if self.store.get(u) is None:
+                todo.setdefault(self.store.key(u), np.asarray(u, dtype=float))
+        if not todo:
+            return
+        points = list(todo.values())
+        protos = [apply_values(self.loaded.protocol, self.params, self.values(u))[0] for u in points]
+        ev = self.evaluator or Evaluator(self.plan)
+        for u, means in zip(points, ev.means(protos)):
+            self.store.put(u, means, loss_of(means, self.table, self.fit_metrics))
             self.evaluations += 1
+
+    def evaluate(self, u) -> dict:
+        self.prefetch([u])
+        e = self.store.get(u)
         self.lookups += 1
         self.history.append((e["loss"], list(e["x"])))
         self.best = min(self.best, e["loss"])
@@ -234,10 +313,22 @@ def optimise(problem: Problem, *, budget: int, seed: int) -> np.ndarray:
     mult, gens = population_size(budget, dims)
     bounds = [p.unit_bounds for p in problem.params]
 
-    def mapper(func, xs):  # the whole generation at once (``updating='deferred'``)
-        return [func(x) for x in xs]
+    failed: list[BaseException] = []
 
-    differential_evolution(lambda u: problem.evaluate(u)["loss"], bounds, seed=seed, popsize=mult, maxiter=gens,
-                           init="latinhypercube", polish=False, tol=0.0, atol=0.0, x0=problem.start(),
-                           updating="deferred", workers=mapper, mutation=(0.5, 1.0), recombination=0.7)
+    def mapper(func, xs):  # the whole generation at once (``updating='deferred'``), on the cluster if any
+        try:
+            problem.prefetch(xs)
+            return [func(x) for x in xs]
+        except (TypeError, ValueError) as exc:  # scipy turns these into a RuntimeError about the map: keep ours
+            failed.append(exc)
+            raise
+
+    try:
+        differential_evolution(lambda u: problem.evaluate(u)["loss"], bounds, seed=seed, popsize=mult, maxiter=gens,
+                               init="latinhypercube", polish=False, tol=0.0, atol=0.0, x0=problem.start(),
+                               updating="deferred", workers=mapper, mutation=(0.5, 1.0), recombination=0.7)
+    except RuntimeError:
+        if failed:
+            raise failed[0] from None
+        raise
     return np.array(min(problem.history)[1])

@@ -47,11 +47,15 @@ def sensitivity(problem: Problem, u: np.ndarray) -> Sensitivity:
         m = decode_means(problem.evaluate(x))
         return np.array([m.get((t.mode, t.metric), (math.nan,))[0] / t.scale for t in fitted])
 
+    pairs = []
     for j, p in enumerate(problem.params):
         lo, hi = p.unit_bounds
         h = STEP * (hi - lo)
         up, dn = u.copy(), u.copy()
         up[j], dn[j] = min(u[j] + h, hi), max(u[j] - h, lo)
+        pairs.append((up, dn))
+    problem.prefetch([x for pair in pairs for x in pair])  # all 2 x dims points at once
+    for j, (up, dn) in enumerate(pairs):
         J[:, j] = (scaled(up) - scaled(dn)) / (up[j] - dn[j])
     J = np.where(np.isfinite(J), J, 0.0)
     _, S, Vt = np.linalg.svd(J, full_matrices=True) if J.size else (None, np.zeros(0), np.eye(dims))

@@ -10,7 +10,7 @@ from typing import Callable, Optional, Sequence
 
 from softnash_study.calibration import report
 from softnash_study.calibration.edit import edit_protocol_text
-from softnash_study.calibration.fit import EvalStore, Problem, decode_means, make_plan, optimise, population_size
+from softnash_study.calibration.fit import EvalStore, Evaluator, Problem, decode_means, make_plan, optimise, population_size
 from softnash_study.calibration.spec import apply_values, check_spec, parse_spec, protocol_data, resolve
 from softnash_study.calibration.targets import METRICS, load_targets
 from softnash_study.clock import now_iso
@@ -32,6 +32,8 @@ class CalibrationResult:
     figures: list
     wall_s: float
     problem: Problem
+    where: str = "this process"  # where the evaluations ran
+    note: str = ""
 
 
 def _hold_out(items: Sequence[str]) -> tuple[str, ...]:
@@ -47,8 +49,11 @@ def _hold_out(items: Sequence[str]) -> tuple[str, ...]:
 
 def calibrate(protocol_path: Path, *, target: Path, free: Sequence[str], studies: int = 2,
               participants: Optional[int] = None, seed: Optional[int] = None, budget: int = 60,
-              out: Optional[Path] = None, hold_out: Sequence[str] = (),
-              on_eval: Optional[Callable[[Problem], None]] = None) -> CalibrationResult:
+              out: Optional[Path] = None, hold_out: Sequence[str] = (), scheduler: Optional[str] = None,
+              workers: int = 1, on_eval: Optional[Callable[[Problem], None]] = None) -> CalibrationResult:
+    """Fit ``free`` to ``target`` (docs/calibration.md). Evaluations run in this process
+    (``workers=1``), on a LocalCluster of ``workers`` processes (0: one per core), or on the
+    Dask cluster at ``scheduler``; the result is the same on any of them."""
     t0 = time.perf_counter()
     lp = load_protocol(protocol_path)
     table = load_targets(target, modes=lp.protocol.mode_names)
@@ -60,6 +65,8 @@ def calibrate(protocol_path: Path, *, target: Path, free: Sequence[str], studies
         raise InputError(f"--hold-out: every metric of the table is held out ({', '.join(table.metrics)}); none left to fit")
     if budget < 1:
         raise InputError(f"--budget: must be >= 1, got {budget}")
+    if workers < 0:
+        raise InputError(f"--workers: must be >= 0, got {workers}")
     population_size(budget, len(params))
     seed = lp.protocol.study.seed if seed is None else int(seed)
     if participants is None:
@@ -73,11 +80,17 @@ def calibrate(protocol_path: Path, *, target: Path, free: Sequence[str], studies
             "free": [[p.path, p.low, p.high, p.log] for p in params]}
     plan = make_plan(lp, studies=studies, participants=participants, seed=seed)
     store = EvalStore(folder, args)
-    problem = Problem(lp, params, table, fit_metrics, plan, store, on_eval=on_eval)
-    u = optimise(problem, budget=budget, seed=seed)
-    requested = problem.lookups
-    best = store.get(u)
-    sens = report.sensitivity(problem, u)
+    with Evaluator(plan, scheduler=scheduler, workers=workers) as evaluator:
+        evaluator.connect()
+        problem = Problem(lp, params, table, fit_metrics, plan, store, evaluator=evaluator, on_eval=on_eval)
+        u = optimise(problem, budget=budget, seed=seed)
+        requested = problem.lookups
+        best = store.get(u)
+        sens = report.sensitivity(problem, u)
+        where = ("this process" if evaluator.local else
+                 f"{evaluator.n_workers} dask worker(s){' at ' + scheduler if scheduler else ''}")
+        note = evaluator.note
+    problem.evaluator = None
     rows = report.fit_rows(problem, decode_means(best))
     values = problem.values(u)
     flags = report.on_bound(problem, u)
@@ -99,7 +112,7 @@ def calibrate(protocol_path: Path, *, target: Path, free: Sequence[str], studies
     return CalibrationResult(out=out, folder=folder, values=dict(zip([p.path for p in params], values)),
                              loss=best["loss"], evaluations=problem.evaluations, requested=requested, rows=rows,
                              sensitivity=sens, on_bound=flags, figures=figs, wall_s=time.perf_counter() - t0,
-                             problem=problem)
+                             problem=problem, where=where, note=note)
 
 
 def interval(p, u: float, sd: float) -> tuple[float, float]:

@@ -13,7 +13,8 @@ def print_report(res: CalibrationResult, console) -> None:
     p = res.problem
     extra = 2 * len(p.params)
     t = Table(title=f"fitted values (loss {res.loss:.4g}; {res.requested} optimiser evaluations + {extra} for the "
-                    f"sensitivity, {res.evaluations} of them simulated in this run, {res.wall_s:.1f} s)")
+                    f"sensitivity, {res.evaluations} of them simulated in this run on {res.where}, "
+                    f"{res.wall_s:.1f} s)")
     for c in ("path", "value", "bounds", "+-2 sd", "flags"):
         t.add_column(c, justify="left" if c in ("path", "flags") else "right")
     for j, par in enumerate(p.params):
@@ -22,6 +23,8 @@ def print_report(res: CalibrationResult, console) -> None:
         flags = [f for f, on in (("on a bound", res.on_bound[j]), ("not pinned down", not res.sensitivity.pinned[j])) if on]
         t.add_row(par.path, f"{v:.4g}", f"{par.low:g}..{par.high:g}{' log' if par.log else ''}", f"{lo:.4g}..{hi:.4g}",
                   ", ".join(flags))
+    if res.note:
+        console.print(f"Note: {res.note}", highlight=False, markup=False)
     console.print(t)
     f = Table(title="targets vs simulated (z = (simulated - target) / scale)")
     for c in ("mode", "metric", "role", "target", "95 % interval", "simulated", "z", "within"):

@@ -22,6 +22,8 @@ def calibrate(
     budget: Annotated[int, typer.Option("--budget", help="Most evaluations the optimiser may make.")] = 60,
     out: Annotated[Optional[Path], typer.Option("--out", help="Calibrated protocol file (default: <protocol>-calibrated.yaml); the report goes to <out>.calibration/.")] = None,
     hold_out: Annotated[list[str], typer.Option("--hold-out", help="Metrics of the table left out of the loss and reported as predictions (e.g. nfi,balanced_score).")] = [],  # noqa: B006
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="A running dask scheduler, e.g. tcp://host:8786 (default: a local cluster, one worker per core).")] = None,
+    workers: Annotated[int, typer.Option("--workers", help="Local worker processes (0: one per core; 1: in this process, no dask; ignored with --scheduler).")] = 0,
 ) -> None:
     """Fit the simulated population (or any numeric protocol value) to observed per-mode means."""
     import sys
@@ -43,5 +45,5 @@ def calibrate(
                         best=f"{problem.best:.4g}")
 
         res = run(protocol, target=target, free=free, studies=studies, participants=participants, seed=seed,
-                  budget=budget, out=out, hold_out=hold_out, on_eval=update)
+                  budget=budget, out=out, hold_out=hold_out, scheduler=scheduler, workers=workers, on_eval=update)
     print_report(res, Console(width=120))

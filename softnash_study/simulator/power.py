@@ -20,8 +20,6 @@ with the same arguments (checked against ``out_dir/power-args.json``) skips them
 from __future__ import annotations
 
 import json
-import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional, Sequence
@@ -29,7 +27,8 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from softnash_study import __version__
-from softnash_study.errors import InputError, SessionInterrupted, SoftNashError
+from softnash_study.errors import InputError, SessionInterrupted
+from softnash_study.simulator.cluster import check_workers, close, dask_client
 
 ARGS_FILE = "power-args.json"
 CHUNK_DIR = "chunks"
@@ -91,11 +90,6 @@ def run_chunk(loaded, n: int, seed: int, start: int, stop: int) -> list[dict]:
         res = study_tests(simulate_study_metrics(loaded, n, s), modes=modes, contrasts=contrasts)
         out.append({"index": i, "seed": s, **res})
     return out
-
-
-def worker_info() -> dict:
-    """What a worker runs (checked before any task is sent): the package version and BLAS threads."""
-    return {"version": __version__, "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
 
 
 # --------------------------------------------------------------------------- the driver
@@ -162,34 +156,6 @@ def _load_chunk(path: Path, n: int, start: int, stop: int) -> Optional[list]:
     return doc["studies"]
 
 
-def _client(scheduler: Optional[str], workers: int):
-    """A dask client: on ``scheduler`` or on a new LocalCluster of ``workers`` processes (0: one per core)."""
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise MissingPowerExtra("softnash power needs the 'power' extra (dask, distributed); install it with: "
-                                "pip install 'softnash-study[power]'") from None
-    import logging
-
-    if scheduler:
-        try:
-            return Client(scheduler, timeout="10s"), None
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise InputError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
-    import warnings
-
-    n = workers or os.cpu_count() or 1
-    with warnings.catch_warnings():  # its status HTTP server moves to a free port when 8787 is taken: fine
-        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.CRITICAL)  # task errors reach us through the futures
-    return Client(cluster), cluster
-
-
-class MissingPowerExtra(SoftNashError, ImportError):
-    exit_code = 1
-
-
 def run_power(loaded, *, participants: Sequence[int], studies: int, out_dir: Path, seed: Optional[int] = None,
               alpha: float = 0.05, scheduler: Optional[str] = None, workers: int = 0,
               chunk_studies: Optional[int] = None,
@@ -235,18 +201,12 @@ def run_power(loaded, *, participants: Sequence[int], studies: int, out_dir: Pat
 def _run_chunks(loaded, seed, todo, out, results, scheduler, workers, progress, done) -> int:
     from softnash_study.analysis.export import atomic_write_text
 
-    client, cluster = _client(scheduler, workers)
+    client, cluster = dask_client(scheduler, workers, command="power")
     futures = []
     try:
         from distributed import as_completed
 
-        info = client.run(worker_info)
-        if not info:
-            raise InputError(f"--scheduler: {scheduler} has no workers")
-        for addr, wi in info.items():
-            if wi["version"] != __version__:
-                raise InputError(f"--scheduler: worker {addr} runs softnash-study {wi['version']}, this is "
-                                 f"{__version__}; install the same version on every worker")
+        n_workers = check_workers(client, scheduler)
         futures = [client.submit(run_chunk, loaded, n, seed, a, b, key=f"softnash-power-{loaded.sha256[:12]}-{seed}-n{n}-{a}",
                                  pure=False) for n, a, b in todo]
         span = {f.key: t for f, t in zip(futures, todo)}
@@ -257,13 +217,11 @@ def _run_chunks(loaded, seed, todo, out, results, scheduler, workers, progress, 
             results[(n, a)] = studies
             done += len(studies)
             progress(done)
-        return len(info)
+        return n_workers
     except KeyboardInterrupt:
         raise SessionInterrupted(f"interrupted: {done} studies are saved in {out}; run the same command again to "
                                  "continue") from None
     finally:
         for f in futures:
             f.cancel()
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        close(client, cluster)

@@ -110,3 +110,44 @@ def test_calibrated_protocol_simulates_unchanged(case, tmp_path):
     assert out.exit_code == 0, out.output
     assert len(list((tmp_path / "sim").glob("*.h5"))) == 2
     assert yaml.safe_load(res.out.read_text())["study"]["name"] == "softnash-quick"
+
+
+def test_fast_path_means_equal_the_recorded_trials_means(case):
+    """simulate_means runs the metrics-only fast path; the same plan through simulate_batch's
+    recorded trials (sample arrays, metrics recomputed from them) gives the same means."""
+    from softnash_study.analysis.metrics import balanced_scores, trial_metrics
+    from softnash_study.control.modes import compute_gains
+    from softnash_study.simulator.batch import simulate_batch
+
+    _, lp, means, _ = case
+    plan = fit.make_plan(lp, studies=1, participants=3, seed=5)
+    truth, _ = spec.apply_values(lp.protocol, spec.parse_spec(FREE), TRUTH)
+    (specs,) = plan.studies
+    recs = simulate_batch(truth, specs, gains=compute_gains(truth), dtype=np.float64)
+    assert all(r.complete for r in recs)
+    rows = [dict(trial_metrics(r.samples, dt=truth.trial.dt)._asdict(), participant=sp.participant, mode=sp.mode)
+            for sp, r in zip(specs, recs)]
+    bs = balanced_scores(np.array([r["rms_mm"] for r in rows]), np.array([r["conflict_J"] for r in rows]))
+    for r, b in zip(rows, bs):
+        r["balanced_score"] = b
+    for (mode, metric), (mu, _, n) in means.items():
+        pm = {}
+        for r in rows:
+            if r["mode"] == mode and math.isfinite(r[metric]):
+                pm.setdefault(r["participant"], []).append(r[metric])
+        assert len(pm) == n
+        assert mu == pytest.approx(np.mean([np.mean(v) for v in pm.values()]), rel=1e-9), (mode, metric)
+
+
+def test_dask_workers_give_the_same_fit_as_one_process(case, tmp_path):
+    """Evaluations on a LocalCluster of two worker processes: the same evaluations, in the same
+    order, and the same fitted values as in this process."""
+    pytest.importorskip("distributed")
+    d, _, _, _ = case
+    kw = dict(KW, budget=10)
+    one = calibrate(d / "p.yaml", target=d / "t.csv", free=FREE, out=tmp_path / "a" / "cal.yaml", workers=1, **kw)
+    two = calibrate(d / "p.yaml", target=d / "t.csv", free=FREE, out=tmp_path / "b" / "cal.yaml", workers=2, **kw)
+    assert one.where == "this process" and two.where == "2 dask worker(s)"
+    assert two.evaluations == one.evaluations == 10 + 2 * len(FREE)
+    assert (one.folder / "evaluations.jsonl").read_text() == (two.folder / "evaluations.jsonl").read_text()
+    assert one.values == two.values and one.loss == two.loss

@@ -151,3 +151,17 @@ def test_cli_bad_table_one_line(tmp_path):
     t = write(tmp_path, "t.csv", "mode,metric,mean\nNASH_9,rms_mm,3\n")
     res = runner.invoke(app, ["calibrate", str(QUICK), "--target", str(t), "--free", "controller.R_r=0.5:2"])
     assert res.exit_code == 2 and res.output.count("\n") == 1 and "unknown mode 'NASH_9'" in res.output
+
+
+def test_cli_unreachable_scheduler_and_bad_workers_one_line(tmp_path):
+    pytest.importorskip("distributed")
+    t = write(tmp_path, "t.csv", "mode,metric,mean\nCLASSIC,rms_mm,3\n")
+    base = ["calibrate", str(QUICK), "--target", str(t), "--free", "controller.R_r=0.5:2", "--budget", "5",
+            "--out", str(tmp_path / "c.yaml")]
+    res = runner.invoke(app, base + ["--scheduler", "tcp://127.0.0.1:9"])  # the discard port: nothing listens
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert res.exit_code == 2 and len(lines) == 1, res.output
+    assert lines[0].startswith("Error: --scheduler: cannot connect to tcp://127.0.0.1:9")
+    res = runner.invoke(app, base + ["--workers", "-1"])
+    assert res.exit_code == 2 and "--workers: must be >= 0, got -1" in res.output
+    assert not (tmp_path / "c.yaml").exists()

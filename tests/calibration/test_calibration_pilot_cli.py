@@ -29,6 +29,8 @@ def test_pilot_trials_csv_end_to_end(tmp_path):
                             "--hold-out", "nfi,balanced_score"])
     assert r.exit_code == 0, r.output
     assert "held-out" in r.output and "targets vs simulated" in r.output
+    flat = " ".join(r.output.split())
+    assert "on 2 dask worker(s)" in flat or "on 1 dask worker(s)" in flat  # the default: a local cluster
     cal = load_protocol(out)
     assert 100 <= cal.protocol.controller.classic.stiffness_N_per_m <= 1500
     rows = list(csv.DictReader((tmp_path / "cal.calibration" / "fit_table.csv").open()))
@@ -40,3 +42,8 @@ def test_pilot_trials_csv_end_to_end(tmp_path):
     # the calibrated protocol runs unchanged through simulate
     r = runner.invoke(app, ["simulate", str(out), "-n", "2", "--data", str(tmp_path / "again"), "--workers", "1"])
     assert r.exit_code == 0, r.output
+    # ... and through power
+    r = runner.invoke(app, ["power", str(out), "--participants", "3", "--studies", "2", "--workers", "1",
+                            "--out", str(tmp_path / "power")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "power" / "power.json").exists()

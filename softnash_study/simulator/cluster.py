@@ -1,0 +1,64 @@
+"""The Dask cluster that ``softnash power`` and ``softnash calibrate`` run their simulations on.
+
+Either the cluster whose scheduler is at ``scheduler`` (``tcp://host:8786``), or a new
+``LocalCluster`` of ``workers`` single-threaded worker processes (0: one per core).  Every
+worker must run this package's version: a task's result depends only on its arguments and the
+code, so the same version gives the same numbers on any number of workers.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import warnings
+from typing import Optional
+
+from softnash_study import __version__
+from softnash_study.errors import InputError, SoftNashError
+
+
+class MissingDaskExtra(SoftNashError, ImportError):
+    exit_code = 1
+
+
+def worker_info() -> dict:
+    """What a worker runs (checked before any task is sent): the package version and BLAS threads."""
+    return {"version": __version__, "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
+
+
+def dask_client(scheduler: Optional[str], workers: int, *, command: str):
+    """``(client, cluster)``: a client of ``scheduler``, or of a new LocalCluster (``cluster`` is then not None)."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise MissingDaskExtra(f"softnash {command} needs the 'power' extra (dask, distributed) for a cluster; "
+                               "install it with: pip install 'softnash-study[power]'") from None
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise InputError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
+    n = workers or os.cpu_count() or 1
+    with warnings.catch_warnings():  # its status HTTP server moves to a free port when 8787 is taken: fine
+        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.CRITICAL)  # task errors reach us through the futures
+    return Client(cluster), cluster
+
+
+def check_workers(client, scheduler: Optional[str]) -> int:
+    """The number of workers, after checking that each runs this version (one-line errors otherwise)."""
+    info = client.run(worker_info)
+    if not info:
+        raise InputError(f"--scheduler: {scheduler} has no workers")
+    for addr, wi in info.items():
+        if wi["version"] != __version__:
+            raise InputError(f"--scheduler: worker {addr} runs softnash-study {wi['version']}, this is "
+                             f"{__version__}; install the same version on every worker")
+    return len(info)
+
+
+def close(client, cluster) -> None:
+    client.close()
+    if cluster is not None:
+        cluster.close()
