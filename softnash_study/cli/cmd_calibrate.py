@@ -38,6 +38,10 @@ def calibrate(
     with Progress(TextColumn("calibrating"), BarColumn(), MofNCompleteColumn(), TextColumn("best loss {task.fields[best]}"),
                   TimeElapsedColumn(), console=console, transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("fit", total=budget, best="-")
+        if (scheduler or workers != 1) and sys.stderr.isatty():  # the wait before the first evaluation
+            prog.console.print(f"evaluations on the dask cluster at {scheduler}" if scheduler else
+                               f"starting {workers} local dask worker(s)" if workers else
+                               "starting the local dask workers (one per core)", highlight=False)
 
         def update(problem) -> None:
             # the optimiser's evaluations, then two per free value for the sensitivity at the optimum
