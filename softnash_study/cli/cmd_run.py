@@ -17,16 +17,28 @@ def run(
     participant: Annotated[str, typer.Option("--participant", "-p", help="Participant ID (letters, digits, - and _).")],
     schedule: ScheduleOpt = None,
     device: DeviceOpt = None,
-    data: Annotated[Path, typer.Option("--data", help="Folder of participant files.")] = Path("data"),
+    data: Annotated[Optional[Path], typer.Option("--data", help="Folder of participant files (default: the study's "
+                                                                "data/ beside the protocol's folder; pilot/ with "
+                                                                "--pilot).")] = None,
     answers: AnswersOpt = None,
     realtime: Annotated[Optional[bool], typer.Option("--realtime/--no-realtime",
-                                                     help="Pace the loop in real time (default: on for hardware).")] = None,
+                                                     help="Pace the loop in real time (default: on for the Omega.6 "
+                                                          "and the mouse).")] = None,
     display: Annotated[Optional[bool], typer.Option("--display/--no-display",
-                                                    help="Participant window (default: on for hardware).")] = None,
+                                                    help="Participant window (default: on for hardware, which "
+                                                         "refuses to run without one unless --no-display).")] = None,
     fullscreen: Annotated[bool, typer.Option("--fullscreen", help="Participant window full screen.")] = False,
     screen: Annotated[Optional[int], typer.Option("--screen", help="Screen index of the participant window.")] = None,
-    blind: Annotated[bool, typer.Option("--blind", help="Hide mode names from the console too (double-blind); "
-                                                          "the file still records them.")] = False,
+    blind: Annotated[Optional[bool], typer.Option("--blind/--no-blind",
+                                                  help="Hide mode names and revealing figures from the console "
+                                                       "(double-blind; default: on for the Omega.6); stored in the "
+                                                       "file and kept on resume.")] = None,
+    pilot: Annotated[bool, typer.Option("--pilot", help="Run a generated order (no schedule) into the study's "
+                                                        "pilot/ folder.")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the planned order, schedule row, estimated "
+                                                            "length and file; write nothing.")] = False,
+    rescue_dir: Annotated[Optional[Path], typer.Option("--rescue-dir", help="Where a failed commit keeps the trial "
+                                                                            "(default: the system temp folder).")] = None,
     lsl: Annotated[Optional[bool], typer.Option("--lsl/--no-lsl",
                                                 help="Stream samples and markers on the Lab Streaming Layer and record "
                                                      "the protocol's lsl.record streams (default: the protocol's "
@@ -49,18 +61,27 @@ def run(
     ui = SessionUI(inp=sys.stdin, out=sys.stdout, err=sys.stderr)
     res = run_session(SessionOptions(protocol=protocol, participant=participant, schedule=schedule, device=device,
                                      data_dir=data, answers=answers, realtime=realtime, display=display,
-                                     fullscreen=fullscreen, screen=screen, blind=blind, lsl=lsl,
-                                     lsl_wait=lsl_wait, no_watchdog=no_watchdog, force=force), ui)
+                                     fullscreen=fullscreen, screen=screen, blind=blind, pilot=pilot, dry_run=dry_run,
+                                     rescue_dir=rescue_dir, lsl=lsl, lsl_wait=lsl_wait, no_watchdog=no_watchdog,
+                                     force=force), ui)
+    if res.dry_run:
+        return
     if res.trials:
         from rich.console import Console
         from rich.table import Table
 
-        t = Table(title=f"{res.participant}: this session ({res.path})")
-        for c in ("trial", "mode", "complete", "RMS mm", "conflict J", "SoAS", "TLX", "period p50/p99/max"):
+        t = Table(title=f"{res.participant}: every trial in {res.path}")
+        cols = ["trial", "complete", "SoAS", "TLX", "period p50/p99/max"]
+        if not ui.blind:  # blind: no mode, and no figure that gives one away
+            cols[1:1] = ["mode"]
+            cols[3:3] = ["RMS mm", "conflict J"]
+        for c in cols:
             t.add_column(c)
         f = lambda x, d: "-" if math.isnan(x) else f"{x:.{d}f}"  # noqa: E731
         for s in res.trials:
-            t.add_row(str(s.trial_index), ui.mode(s.mode), "yes" if s.complete else "no", f(s.rms_mm, 2), f(s.conflict_J, 3),
-                      f(s.soas, 2), f(s.tlx, 1), s.timing)
+            row = {"trial": str(s.trial_index), "mode": s.mode, "complete": "yes" if s.complete else "no",
+                   "RMS mm": f(s.rms_mm, 2), "conflict J": f(s.conflict_J, 3), "SoAS": f(s.soas, 2),
+                   "TLX": f(s.tlx, 1), "period p50/p99/max": s.timing}
+            t.add_row(*(row[c] for c in cols))
         Console(file=sys.stderr, width=140).print(t)
     typer.echo(f"{res.path}: {'session complete' if res.finished else 'session not finished'}", err=True)

@@ -110,6 +110,15 @@ class Study(_Model):
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", description="Study identifier; used in file names.")
     seed: int = Field(ge=0, description="Study seed: schedules, trial seeds and simulated participants derive from it.")
     description: str = ""
+    # Where the study's files are, relative to the protocol file (default: schedules/, data/
+    # and pilot/ beside the protocol's folder).  Not part of the protocol's hash: moving a
+    # study's folders changes no setting of the experiment.
+    schedules_dir: Optional[str] = Field(None, exclude=True, min_length=1,
+                                         description="Folder of the study's schedules, relative to the protocol file.")
+    data_dir: Optional[str] = Field(None, exclude=True, min_length=1,
+                                    description="Folder of participant files, relative to the protocol file.")
+    pilot_dir: Optional[str] = Field(None, exclude=True, min_length=1,
+                                     description="Folder of pilot sessions (--pilot), relative to the protocol file.")
 
 
 class Trial(_Model):

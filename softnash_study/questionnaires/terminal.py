@@ -7,7 +7,8 @@ Flow of :func:`administer`:
 2. one prompt per item: the item's text, its labelled scale points and the allowed
    values.  A line that is empty, not a number, not a whole number, out of range or
    not on the scale's step is refused with the reason and the item is asked again;
-   ``b`` goes back one item;
+   ``b`` goes back one item; at an item answered before ("your previous answer: 3")
+   Enter keeps that answer;
 3. a summary table (number, item, answer) and a confirmation: ``y`` accepts, an
    item number asks that item again (there ``b`` returns to the summary unchanged),
    ``b`` asks the last item again.
@@ -137,14 +138,18 @@ class _Session:
         self.write(f"Question {i + 1} of {q.n_items}")
         self.write(_wrap(item.text, "  "))
         self.write(anchor_line(q, item))
-        if self.values[i] is not None:
-            self.write(f"  (your previous answer: {self.values[i]})")
-        prompt = f"  Your answer ({q.scale.short()}; b = {back_hint}): "
+        previous = self.values[i]
+        if previous is not None:
+            self.write(f"  (your previous answer: {previous})")
+        keep = "" if previous is None else f"; Enter keeps {previous}"
+        prompt = f"  Your answer ({q.scale.short()}{keep}; b = {back_hint}): "
         t0 = self.clock()
         while True:
             line = self.read(prompt)
             if line.strip().lower() == "b":
                 return _BACK
+            if previous is not None and not line.strip():
+                return previous  # Enter keeps the previous answer (and its response time)
             value = parse_answer(q, line)
             if isinstance(value, int):
                 if self.values[i] is not None and self.values[i] != value:

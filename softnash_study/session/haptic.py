@@ -172,6 +172,7 @@ def prepare_device(ui: SessionUI, device, context, *, interactive: bool) -> None
         if not interactive:
             raise
         cause = exc
+    ui.discard_typed_ahead()  # a "y" typed during the trial must not turn the forces back on
     while True:
         answer = ui.ask(f"{cause} -- check the participant and the handle; turn forces back on? [y] yes, [q] quit: ")
         if answer.lower() == "y":

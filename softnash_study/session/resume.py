@@ -5,7 +5,7 @@ schedule, and the checks that a resume continues what the file started.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Optional
 
 from softnash_study.config.protocol import LoadedProtocol
 from softnash_study.errors import InputError
@@ -20,32 +20,6 @@ def participant_path(data_dir: Path, pid: str) -> Path:
     if path.parent != base:
         raise InputError(f"--participant: {pid!r} would write outside {data_dir}")
     return path
-
-
-def resolve_schedule(loaded: LoadedProtocol, pid: str, schedule_path: Optional[Path], schedules_dir: Path,
-                     warn: Callable[[str], None], *, blind: bool = False):
-    """The participant's planned trials ``[(mode, seed)]`` and the schedule's metadata."""
-    from softnash_study.config import schedule as sch
-
-    if schedule_path is None:
-        schedule_path = sch.find_default_schedule(loaded, schedules_dir) if Path(schedules_dir).is_dir() else None
-    if schedule_path is not None:
-        s = sch.load_schedule(schedule_path)
-        sch.check_schedule_matches(s, loaded)
-        row = sch.participant_row(s, pid)
-        if row is None:
-            ids = [r.id for r in s.participants]
-            raise InputError(f"--participant: {pid} is not in {schedule_path} ({ids[0]}..{ids[-1]}); "
-                             "add participants with softnash schedule or pass --schedule")
-        meta = {"design": s.design, "sequence": int(row.sequence), "schedule_file": str(schedule_path),
-                "schedule_seed": int(s.seed), "pilot": False}
-        return [(t.mode, int(t.seed)) for t in row.trials], meta
-    row = sch.pilot_schedule(loaded, pid)
-    warn(f"no schedule for {loaded.protocol.study.name} in {schedules_dir}: {pid} gets a generated pilot order "
-         f"({'order hidden' if blind else ', '.join(t.mode for t in row.trials)}); "
-         "make one with softnash schedule for a real study")
-    return [(t.mode, int(t.seed)) for t in row.trials], {"design": "pilot", "sequence": 0, "schedule_file": "",
-                                                         "schedule_seed": int(loaded.protocol.study.seed), "pilot": True}
 
 
 def check_resume(path: Path, pid: str, loaded: LoadedProtocol, schedule_path: Optional[Path], backend: str,

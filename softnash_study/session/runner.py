@@ -2,41 +2,57 @@
 
 For each scheduled trial, in order::
 
-    between trials   experimenter menu (interactive only): start, repeat last, skip, note, pause, quit
+    between trials   experimenter menu (interactive only): start, repeat, skip, undo a skip, note, pause, quit
     instructions     mode-blind text for the participant; the mode only on the experimenter's line
-    countdown        terminal (and participant window)
+    go to start      the handle brought to the trial's first target point (Omega.6)
+    countdown        terminal (and participant window, with the live cursor)
     trial            the servo loop on the device (servo.trial.run_trial)
-    commit           the trial's samples, atomically (with scripted answers in the same commit)
+    commit           the trial's samples, atomically (with scripted answers in the same commit);
+                     a failed commit keeps them in a rescue file
     questionnaires   at the terminal, then committed
+
+The plan comes from the study folder (``session.study``): the participant's row of the
+protocol's schedule, or a generated order only with ``--pilot``.  After the last trial
+an interactive session asks whether to repeat one before it is marked finished (a
+``finish`` event).  The whole session holds the participant's writer lock: a second
+run of the same participant is refused at once.  The file is created when the first
+trial starts (or the first event is logged), with the open device's provenance.
 
 Resume: the same command continues after the last committed trial.  An
 interrupted trial is run again; its incomplete attempt is kept under
 ``/aborted`` (storage).  A completed trial is never run or stored twice; a
 complete trial whose questionnaires were interrupted gets them first.  A finished
-session is refused, leaving the file untouched.
+session is refused, leaving the file untouched.  Blinding is stored in the file and
+applied on resume.
 
-Ctrl-C during a trial: the signal handler only sets a flag; the loop sends zero
-force at the next step, the trial is saved as incomplete and the session exits
-130.  A device error mid-trial: zero force, the device is closed, the samples so
-far are saved as an incomplete trial, exit 4 with the SDK's message.
+Ctrl-C (or SIGTERM, SIGHUP) during a trial: the signal handler only sets a flag; the
+loop sends zero force at the next step, the trial is saved as incomplete and the
+session exits 130.  A device error mid-trial: zero force, the device is closed, the
+samples so far are saved as an incomplete trial, exit 4 with the SDK's message.
 """
 
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 from softnash_study.clock import now_iso
 from softnash_study.config.protocol import load_protocol
 from softnash_study.control.modes import compute_gains
-from softnash_study.errors import DeviceError, InputError, SessionInterrupted, TrialAborted
-from softnash_study.records import QuestionnaireResult, TrialRecord
+from softnash_study.errors import InputError, SessionInterrupted, StorageError
 from softnash_study.session import haptic
-from softnash_study.session.menu import between_trials
-from softnash_study.session.resume import check_resume, participant_path, resolve_schedule
-from softnash_study.session.ui import SessionUI, keyboard_interrupt, sigint_to_flag
+from softnash_study.session.context import Session, SessionResult
+from softnash_study.session.menu import after_last_trial, between_trials
+from softnash_study.session.opening import refuse_active_modes, start_display, start_streams
+from softnash_study.session.resume import check_resume, participant_path
+from softnash_study.session.study import plan_for, study_folders
+from softnash_study.session.summary import TrialSummary, estimate_text, file_table, questionnaire_seconds
+from softnash_study.session.trial_run import finish_open_questionnaires, run_scheduled_trial
+from softnash_study.session.ui import SessionUI, sigint_to_flag
+
+__all__ = ["SessionOptions", "SessionResult", "TrialSummary", "refuse_active_modes", "run_session"]
 
 
 @dataclass
@@ -45,48 +61,21 @@ class SessionOptions:
     participant: str
     schedule: Optional[Path] = None
     device: Optional[str] = None
-    data_dir: Path = Path("data")
+    data_dir: Optional[Path] = None  # None: the study's data folder (pilot folder with pilot=True)
     answers: Optional[Path] = None
-    realtime: Optional[bool] = None  # None: real time for hardware, as fast as possible for the simulator
-    display: Optional[bool] = None  # None: on for hardware, off for the simulator
+    realtime: Optional[bool] = None  # None: real time for the Omega.6 and the mouse, as fast as possible for the simulator
+    display: Optional[bool] = None  # None: on for hardware (refused without a screen) and the mouse, off for the simulator
     fullscreen: bool = False
     screen: Optional[int] = None
     interactive: Optional[bool] = None  # None: stdin is a terminal and no --answers
-    schedules_dir: Path = Path("schedules")
-    blind: bool = False  # hide mode names from the console (double-blind); the file records them
+    blind: Optional[bool] = None  # None: blind on the Omega.6; a file recorded blind stays blind
+    pilot: bool = False  # a generated order (no schedule), into the study's pilot folder
+    dry_run: bool = False  # print the plan, write nothing, open nothing
+    rescue_dir: Optional[Path] = None  # where a failed commit keeps the trial (None: the system temp folder)
     lsl: Optional[bool] = None  # None: the protocol's lsl block decides (docs/lsl.md)
     lsl_wait: bool = True  # wait for (and require) the protocol's lsl.record streams
     no_watchdog: bool = False  # run the Omega.6 without its firmware watchdog (a warning)
     force: bool = False  # resume on another device unit (another serial number)
-
-
-@dataclass
-class TrialSummary:
-    trial_index: int
-    mode: str
-    complete: bool
-    rms_mm: float
-    conflict_J: float
-    timing: str
-    soas: float = float("nan")
-    tlx: float = float("nan")
-
-
-@dataclass
-class SessionResult:
-    path: Path
-    participant: str
-    trials: list[TrialSummary] = field(default_factory=list)
-    finished: bool = False
-
-
-def _metrics_line(record: TrialRecord) -> tuple[float, float]:
-    from softnash_study.analysis.metrics import trial_metrics
-
-    if record.n_samples == 0:
-        return float("nan"), float("nan")
-    m = trial_metrics(record.samples, dt=1.0 / record.sample_rate_hz)
-    return float(m.rms_mm), float(m.conflict_J)
 
 
 def run_session(opts: SessionOptions, ui: SessionUI) -> SessionResult:
@@ -110,307 +99,213 @@ def _check_stop(stop, where: str) -> None:
 
 
 def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
-    from softnash_study.tuning import refuse_adaptive
-    from softnash_study import storage
-    from softnash_study.config.targets import generate_target
-    from softnash_study.devices.sim import chunk_length
-    from softnash_study.questionnaires import ScriptedAnswers, load_questionnaires
-    from softnash_study.servo.trial import run_trial
-    from softnash_study.simulator.batch import TrialContext, participant_seed
-    from softnash_study.simulator.participant import draw_participant, prepare_operator_trial
+    """The steps of a session, in order (each checks before anything is written)."""
+    s, folders = _setup(opts, ui, stop)
+    new = not s.path.exists()
+    if new:
+        _new_session(s, opts, folders)
+    with contextlib.ExitStack() as held:
+        if not opts.dry_run:
+            held.enter_context(session_lock(s.path, s.pid))
+            if new and s.path.exists():
+                raise InputError(f"{s.path} was created by another run meanwhile; run the same command again")
+        if not new:
+            _resumed_session(s, opts)
+        _check_answers(s)
+        ui.experimenter(_estimate(s))
+        if opts.dry_run:
+            _print_plan(s, new)
+            s.result.dry_run = True
+            return s.result
+        _check_stop(stop, "while opening the session")
+        finish_open_questionnaires(s)
+        _with_device(s, opts, new)
+    return s.result
 
-    pid = opts.participant
-    path = participant_path(opts.data_dir, pid)
+
+def _setup(opts: SessionOptions, ui: SessionUI, stop) -> tuple[Session, object]:
+    """Everything checked before anything is written: protocol, device name, folders, answers."""
+    from softnash_study.devices.base import device_class
+    from softnash_study.questionnaires import ScriptedAnswers, load_questionnaires
+    from softnash_study.tuning import refuse_adaptive
+
     loaded = load_protocol(opts.protocol)
     p = loaded.protocol
     refuse_adaptive(p, opts.protocol, "run")
     backend = opts.device or p.device.backend
-    from softnash_study.devices.base import device_class
-
     device_class(backend)  # an unknown --device is refused before anything is written
-    gains = compute_gains(p)
+    folders = study_folders(loaded)
+    data_dir = opts.data_dir if opts.data_dir is not None else (folders.pilot if opts.pilot else folders.data)
+    path = participant_path(data_dir, opts.participant)
     questionnaires = load_questionnaires(p.questionnaires, base_dir=Path(opts.protocol).resolve().parent)
-    qnames = [q.name for q in questionnaires]
     answers = ScriptedAnswers.load(opts.answers, questionnaires) if opts.answers is not None else None
-    ui.blind = ui.blind or opts.blind
+    hardware = backend == "omega6"
+    ui.blind = ui.blind or (opts.blind if opts.blind is not None else hardware)
     interactive = opts.interactive if opts.interactive is not None else (answers is None and ui.inp.isatty())
     ui.interactive = interactive
-    hardware = backend == "omega6"
-    realtime = opts.realtime if opts.realtime is not None else hardware
-    simulated = backend != "omega6"
-
-    if path.exists():
-        state = storage.session_state(path, questionnaire_names=qnames)
-        if state.protocol_sha256 != loaded.sha256:
-            raise InputError(f"{path} was recorded with protocol {state.protocol_sha256[:12]}, not "
-                             f"{loaded.sha256[:12]} ({opts.protocol}); use the protocol it was started with")
-        if state.finished:
-            raise InputError(f"{path}: the session of {pid} is finished ({len(state.complete)} of {len(state.planned)} "
-                             "trials complete); nothing was changed")
-        planned = [(t.mode, t.seed) for t in state.planned]
-        check_resume(path, pid, loaded, opts.schedule, backend, planned)
-        refuse_active_modes(gains, p, [t.mode for t in state.planned if t.index not in state.complete],
-                            hardware=hardware, ui=ui)
-        ui.experimenter(f"resuming {pid}: {len(state.complete)} of {len(planned)} trials complete")
-        storage.append_events(path, [storage.Event(now_iso(), "resume_session", None, f"device {backend}")])
-        to_run = [t.index for t in state.planned if t.index not in state.complete]
-        to_ask = sorted(state.missing_questionnaires)
-        new_file = None
-    else:
-        planned, meta = resolve_schedule(loaded, pid, opts.schedule, opts.schedules_dir, ui.experimenter,
-                                         blind=ui.blind)
-        to_run, to_ask = list(range(1, len(planned) + 1)), []
-        refuse_active_modes(gains, p, [mode for mode, _ in planned], hardware=hardware, ui=ui)
-        # the file is created only once the device and the display are open: a session that cannot
-        # start leaves nothing behind
-        new_file = meta
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise InputError(f"--data: cannot create {path.parent} ({exc.strerror or exc})") from None
-        if not path.parent.is_dir():
-            raise InputError(f"--data: {path.parent} is not a folder")
-    if answers is not None:  # every trial still to run must have its scripted answers, checked up front
-        for idx in sorted(set(to_run) | set(to_ask)):
-            answers.for_trial(idx)
-    result = SessionResult(path=path, participant=pid)
-
-    def administer(trial_index: int, names: list[str]) -> dict[str, QuestionnaireResult]:
-        """Scripted answers (committed by the caller), or the questionnaires at the terminal."""
-        if ui.streams is not None and answers is not None:
-            for n in names:
-                ui.streams.marker("questionnaire_start", trial=trial_index, questionnaire=n, scripted=True)
-                ui.streams.marker("questionnaire_end", trial=trial_index, questionnaire=n, scripted=True)
-        if answers is not None:
-            scripted = answers.for_trial(trial_index)
-            return {n: scripted[n] for n in names}
-        return ask_and_commit(trial_index, names)
-
-    def ask_and_commit(trial_index: int, names: list[str]) -> dict[str, QuestionnaireResult]:
-        """Ask at the terminal, committing each questionnaire as soon as it is confirmed, so
-        that an interruption in the second one keeps the answers of the first."""
-        from softnash_study.questionnaires import administer as ask_q
-
-        from softnash_study.questionnaires import QuestionnaireInterrupted
-
-        key = f"{trial_index:02d}_{planned[trial_index - 1][0]}"
-        out = {}
-        for q in questionnaires:
-            if q.name in names:
-                if ui.streams is not None:
-                    ui.streams.marker("questionnaire_start", trial=trial_index, questionnaire=q.name)
-                try:
-                    with keyboard_interrupt():
-                        out[q.name] = ask_q(q, stdin=ui.inp, stdout=ui.out)
-                except QuestionnaireInterrupted as exc:
-                    raise SessionInterrupted(f"{exc}; trial {trial_index} is saved and its open questionnaires are "
-                                             "asked first when you run the same command again") from None
-                storage.commit_questionnaires(path, key, {q.name: out[q.name]})
-                if ui.streams is not None:
-                    ui.streams.marker("questionnaire_end", trial=trial_index, questionnaire=q.name)
-        return out
-
-    # questionnaires left open by an interrupted session come first
-    _check_stop(stop, "while opening the session")
-    state = storage.session_state(path, questionnaire_names=qnames) if new_file is None else None
-    for idx, names in sorted(state.missing_questionnaires.items()) if state is not None else []:
-        ui.experimenter(f"trial {idx} ({ui.mode(planned[idx - 1][0])}): finishing its questionnaires ({', '.join(names)})")
-        if answers is None:
-            ui.participant(f"\nPlease answer a few questions about trial {idx}.")
-        res = administer(idx, names)
-        if answers is not None:
-            storage.commit_questionnaires(path, f"{idx:02d}_{planned[idx - 1][0]}", res)
-
-    params = draw_participant(p.population, participant_seed(p.study.seed, pid)) if backend == "sim" else None
-    haptic.warm_up(ui, p, gains.modes[0])  # no compilation, no long collection once forces are on
-    display = _start_display(opts, p, hardware or backend == "mouse", ui)
-    device = haptic.open_device(backend, loaded, pid, display, ui=ui, interactive=interactive,
-                                  no_watchdog=opts.no_watchdog)
-    _check_stop(stop, "before the first trial")
-    streams = None
-    status = "interrupted"
-    try:
-        with device:
-            info = device.info()
-            # LSL before the file: a required stream that is not there leaves nothing behind
-            streams = _start_streams(opts, p, pid, ui)
-            streams.marker("session_start", study=p.study.name, protocol_sha256=loaded.sha256, blind=ui.blind,
-                           trials=len(planned))
-            if new_file is not None:
-                storage.create_participant_file(path, participant=pid, loaded_protocol=loaded, schedule_trials=planned,
-                                                schedule_meta=new_file, simulated=simulated,
-                                                device=haptic.provenance(backend, info))
-                ui.experimenter(f"new session {pid}: {path}")
-            else:
-                haptic.check_same_unit(path, info, force=opts.force, ui=ui)
-            ui.experimenter(f"device: {info.model} ({info.backend}), force limit {p.safety.max_force_N:g} N, "
-                            f"{'real time' if realtime else 'as fast as possible'}")
-            last_done: Optional[int] = None
-            while True:
-                state = storage.session_state(path, questionnaire_names=qnames)
-                nxt = state.next_trial
-                if nxt is None:
-                    break
-                _check_stop(stop, "between trials")
-                if interactive:
-                    action = between_trials(ui, path, nxt, last_done, len(planned))
-                    if action == "quit":
-                        raise SessionInterrupted(f"session paused by the experimenter after {len(state.complete)} "
-                                                 "trials; run the same command to resume")
-                    if action == "again":
-                        continue
-                mg = gains.mode(nxt.mode)
-                n = p.trial.n_samples
-                target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt,
-                                         seed=nxt.seed)
-                op = None if params is None else prepare_operator_trial(protocol=p, params=params, mode=mg,
-                                                                         target=target, trial_seed=nxt.seed)
-                # every backend is briefed (the Omega.6 checks its status: forces turned off by the device come back
-                # on after a watchdog cause, after the force button or the velocity threshold if the experimenter says)
-                haptic.prepare_device(ui, device, TrialContext(operator=op, target=target.position, n_samples=n,
-                                                                 chunk=chunk_length(p)), interactive=interactive)
-                ui.experimenter(f"trial {nxt.index}/{len(planned)}: {'mode hidden' if ui.blind else 'mode ' + nxt.mode} (seed {nxt.seed})")
-                ui.participant(f"\nTrial {nxt.index} of {len(planned)}. Keep the cursor on the target as closely as you "
-                               "can, moving naturally. It lasts "
-                               f"{p.trial.duration_s:g} seconds.")
-                haptic.go_to_start(ui, display, device, target.position[0], p.start, stop, trial_index=nxt.index)
-                cd_s = p.trial.countdown_s if realtime or interactive else 0.0
-                streams.marker("countdown", trial=nxt.index, seconds=cd_s)
-                haptic.live_countdown(ui, display, device, cd_s, stop, target.position[0])
-                _check_stop(stop, f"before trial {nxt.index} (nothing of it was recorded)")
-                if display is not None:
-                    display.show_tracking()
-                stop.clear()
-                # Ctrl-C sets the flag (as everywhere in the session): the servo loop sends zero
-                # force at the next step, and a second Ctrl-C cannot abort the commit of the
-                # samples (the questionnaires, below, are interruptible and stay open for the resume).
-                stream = streams.trial(device, n_samples=n, trial=nxt.index, mode=nxt.mode, seed=nxt.seed)
-                with sigint_to_flag(stop):
-                    with ui.trial_progress(p.trial.duration_s, f"trial {nxt.index} {ui.mode(nxt.mode)}") as upd:
-                        outcome = run_trial(device=device, protocol=p, mode=mg, target=target, trial_index=nxt.index,
-                                            seed=nxt.seed, realtime=realtime, stop=stop,
-                                            on_progress=lambda k, e, f: upd(k * p.trial.dt, e * 1e3, f),
-                                            publish=None if display is None else display.publish, stream=stream)
-                    if outcome.error is not None:
-                        # a device error: zero force and release the device before anything else
-                        with contextlib.suppress(DeviceError):
-                            device.close()
-                    rec = outcome.record
-                    streams.finish_trial(rec)
-                    rec.attrs["device_backend"] = backend
-                    rec.attrs["device_serial"] = info.serial or ""
-                    rec.attrs.update(haptic.idle_attrs(device))
-                    rec.attrs["simulated"] = simulated
-                    rec.attrs["released_stylus_grows"] = bool(mg.release.grows)  # the worst case of `gains`
-                    rec.attrs["allow_active_modes"] = bool(p.safety.allow_active_modes)
-                    if display is not None:
-                        display.show_message("Trial complete" if rec.complete else "Trial stopped")
-                    rms, conf = _metrics_line(rec)
-                    timing = f"{rec.attrs.get('timing_period_p50_us', float('nan')):.0f}/" \
-                             f"{rec.attrs.get('timing_period_p99_us', float('nan')):.0f}/" \
-                             f"{rec.attrs.get('timing_period_max_us', float('nan')):.0f} us, " \
-                             f"late {rec.attrs.get('timing_late_count', 0)}"
-                    summary = TrialSummary(nxt.index, nxt.mode, rec.complete, rms, conf, timing)
-                    result.trials.append(summary)
-                    if not rec.complete:
-                        storage.commit_trial(path, rec)
-                        reason = rec.attrs.get("abort_reason", "")
-                        ui.record_event(path, "abort", nxt.index, reason)
-                        ui.experimenter(f"trial {nxt.index} {ui.mode(nxt.mode)} stopped after {rec.n_samples} samples: {reason}; "
-                                        "saved as incomplete")
-                        if outcome.error is not None:
-                            raise DeviceError(f"{outcome.error} (forces zeroed, device closed, trial {nxt.index} saved "
-                                              "as incomplete; fix the device and run the same command to resume)")
-                        if stop.is_set():
-                            raise SessionInterrupted(f"interrupted during trial {nxt.index}: forces zeroed, trial saved "
-                                                     "as incomplete; run the same command to resume")
-                        if outcome.forces_off is not None and interactive:
-                            continue  # the menu, then the same trial again (forces back on as prepare_device says)
-                        raise TrialAborted(f"trial {nxt.index} aborted: {reason}; forces zeroed, trial saved as "
-                                           "incomplete; run the same command to resume")
-                    ui.experimenter(f"trial {nxt.index} {ui.mode(nxt.mode)} done: RMS {rms:.2f} mm, conflict {conf:.3f} J; "
-                                    f"period p50/p99/max {timing}")
-                    if answers is not None:
-                        qs = administer(nxt.index, qnames)
-                        storage.commit_trial(path, rec, questionnaires=qs)
-                    else:
-                        storage.commit_trial(path, rec)
-                    if stop.is_set() and not storage.session_state(path, questionnaire_names=qnames).finished:
-                        # Ctrl-C after the last step or during the commit
-                        raise SessionInterrupted(f"interrupted after trial {nxt.index}: the trial is saved as complete"
-                                                 + ("" if answers is not None or not qnames else
-                                                    "; its questionnaires come first on resume")
-                                                 + "; run the same command to resume")
-                if answers is None:
-                    if qnames:
-                        ui.participant("\nPlease answer a few questions about the trial you just did.")
-                        qs = administer(nxt.index, qnames)  # each committed when confirmed
-                    else:
-                        qs = {}
-                summary.soas = qs["soas"].score if "soas" in qs else float("nan")
-                summary.tlx = qs["tlx"].score if "tlx" in qs else float("nan")
-                last_done = nxt.index
-            status = "finished"
-    finally:
-        if streams is not None:
-            streams.close(status)
-        ui.streams = None
-        if display is not None:
-            display.close()
-    result.finished = storage.session_state(path, questionnaire_names=qnames).finished
-    if result.finished:
-        ui.participant("\nThank you, the session is complete.")
-    return result
-
-
-def refuse_active_modes(gains, p, modes: list[str], *, hardware: bool, ui: SessionUI) -> None:
-    """A hardware session refuses modes whose fixture puts energy into a released, undamped stylus
-    (``StudyGains.active_modes``) unless the protocol sets ``safety.allow_active_modes: true``."""
-    active = [m for m in gains.active_modes if m in set(modes)]
-    if not active or not hardware:
-        return
-    names = ", ".join(active)
-    if not p.safety.allow_active_modes:
-        raise InputError(f"{names}: puts energy into a released stylus with zero device damping (see `softnash "
-                         "gains`); a hardware run needs safety.allow_active_modes: true in the protocol, after a "
-                         "release test (`softnash device check --release-test MODE`); nothing was written")
-    ui.experimenter(f"warning: {names} would drive a released stylus with zero device damping; running it because "
-                    "the protocol sets safety.allow_active_modes: true")
-
-
-def _start_streams(opts: SessionOptions, p, pid: str, ui: SessionUI):
-    """The session's LSL outlets and recorded inlets (docs/lsl.md), or a do-nothing stand-in."""
     from softnash_study.session.streaming import SessionStreams
 
-    enabled = opts.lsl if opts.lsl is not None else bool(p.lsl is not None and p.lsl.enabled)
-    streams = SessionStreams.start(enabled=enabled, protocol=p, participant=pid, blind=ui.blind, wait=opts.lsl_wait,
-                                   say=ui.experimenter)
-    ui.streams = streams if streams.enabled else None
-    return streams
+    s = Session(ui=ui, stop=stop, loaded=loaded, pid=opts.participant, path=path, backend=backend, hardware=hardware,
+                simulated=backend != "omega6", interactive=interactive, questionnaires=questionnaires, answers=answers,
+                realtime=opts.realtime if opts.realtime is not None else backend in ("omega6", "mouse"),
+                planned=[], meta={}, result=SessionResult(path=path, participant=opts.participant),
+                rescue_dir=opts.rescue_dir, gains=compute_gains(p), streams=SessionStreams(None))
+    return s, folders
 
 
-def _start_display(opts: SessionOptions, p, hardware: bool, ui: SessionUI):
-    want = opts.display if opts.display is not None else hardware
-    if not want:
-        return None
+@contextlib.contextmanager
+def session_lock(path: Path, pid: str):
+    """Hold the participant's writer lock for the whole session; a second run refuses at once."""
+    from softnash_study import storage
+
     try:
-        from softnash_study.display import DisplayClient, DisplayUnavailable, display_available
-    except ImportError as exc:
-        if opts.display:
-            raise InputError(f"--display: the display extra is not installed ({exc}); pip install -e '.[display]'") from None
-        ui.experimenter(f"Warning: no participant display ({exc})")
-        return None
-    ok, why = display_available()
-    if not ok:
-        if opts.display:
-            raise InputError(f"--display: no screen available ({why})")
-        ui.experimenter(f"Warning: no participant display: {why}")
-        return None
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--data: cannot create {path.parent} ({exc.strerror or exc})") from None
+    if not path.parent.is_dir():
+        raise InputError(f"--data: {path.parent} is not a folder")
+    lock = storage.participant_lock(path, timeout_s=0.0)
     try:
-        return DisplayClient.start(workspace_min=p.safety.workspace.min_m, workspace_max=p.safety.workspace.max_m,
-                                   fullscreen=opts.fullscreen, screen=opts.screen)
-    except DisplayUnavailable as exc:
-        if opts.display:
-            raise
-        ui.experimenter(f"Warning: no participant display: {exc}")
-        return None
+        lock.__enter__()
+    except StorageError:
+        holder = storage.lock_holder(path)
+        who = f"process {holder[0]} since {holder[1]}" if holder else "another process"
+        raise InputError(f"{pid} is being run by {who} ({path}); wait for it to end, or stop it first") from None
+    try:
+        yield
+    finally:
+        lock.__exit__(None, None, None)
+
+
+def _new_session(s: Session, opts: SessionOptions, folders) -> None:
+    plan = plan_for(s.loaded, s.pid, schedule=opts.schedule, folders=folders, pilot=opts.pilot)
+    s.planned, s.meta = plan.trials, plan.meta
+    refuse_active_modes(s.gains, s.p, [mode for mode, _ in s.planned], hardware=s.hardware, ui=s.ui)
+    s.ui.experimenter(f"{s.pid}: {plan.source}" + ("" if s.ui.blind or not plan.meta["pilot"] else
+                                                   f" ({', '.join(m for m, _ in plan.trials)})"))
+
+
+def _resumed_session(s: Session, opts: SessionOptions) -> None:
+    """Check that the file may be resumed by this command; the file's plan and blinding apply."""
+    from softnash_study import storage
+
+    state = storage.session_state(s.path, questionnaire_names=s.qnames)
+    if state.protocol_sha256 != s.loaded.sha256:
+        raise InputError(f"{s.path} was recorded with protocol {state.protocol_sha256[:12]}, not "
+                         f"{s.loaded.sha256[:12]} ({opts.protocol}); use the protocol it was started with")
+    data = storage.read_participant(s.path)
+    s.ui.blind = s.ui.blind or bool(data.attrs.get("blind", False))
+    if state.finished and state.closed:
+        raise InputError(f"{s.path}: the session of {s.pid} is finished ({len(state.complete)} of "
+                         f"{len(state.planned)} trials complete); nothing was changed")
+    s.planned = [(t.mode, t.seed) for t in state.planned]
+    check_resume(s.path, s.pid, s.loaded, opts.schedule, s.backend, s.planned)
+    refuse_active_modes(s.gains, s.p, [t.mode for t in state.planned if t.index not in state.complete],
+                        hardware=s.hardware, ui=s.ui)
+    sched = data.schedule_meta
+    source = f"schedule {sched.get('schedule_file')}, row {sched.get('schedule_row', '?')}" \
+        if sched.get("schedule_file") else f"design {sched.get('design', '?')}"
+    s.ui.experimenter(f"resuming {s.pid}: {len(state.complete)} of {len(s.planned)} trials complete ({source})")
+    if not opts.dry_run:
+        storage.append_events(s.path, [storage.Event(now_iso(), "resume_session", None, f"device {s.backend}")])
+
+
+def _check_answers(s: Session) -> None:
+    """Every trial still to run must have its scripted answers, checked up front."""
+    if s.answers is None:
+        return
+    state = s.state()
+    for idx in range(1, len(s.planned) + 1):
+        if state is None or idx not in state.complete or idx in state.missing_questionnaires:
+            s.answers.for_trial(idx)
+
+
+def _print_plan(s: Session, new: bool) -> None:
+    s.ui.experimenter(f"dry run: {'new session' if new else 'resumed session'} {s.path}")
+    state = None if new else s.state()
+    for i, (mode, seed) in enumerate(s.planned, start=1):
+        done = "" if state is None else " (complete)" if i in state.complete else " (skipped)" if i in state.skipped else ""
+        print(f"  {i:>3}  {'(mode hidden)' if s.ui.blind else mode}  seed {seed}{done}", file=s.ui.out, flush=True)
+    s.ui.experimenter("dry run: nothing written, no device opened")
+
+
+def _estimate(s: Session) -> str:
+    """trials left x (countdown + trial + questionnaires)."""
+    state = s.state()
+    left = len(s.planned) if state is None else sum(1 for i in range(1, len(s.planned) + 1)
+                                                     if i not in state.complete and i not in state.skipped)
+    p = s.p
+    q_s = 0.0 if s.answers is not None else questionnaire_seconds(s.questionnaires, s.path)
+    cd = p.trial.countdown_s if s.realtime or s.interactive else 0.0
+    return estimate_text(left, countdown_s=cd, trial_s=p.trial.duration_s, questionnaire_s=q_s)
+
+
+def _open(s: Session, opts: SessionOptions):
+    """The simulated participant, the servo kernels warmed, the participant window and the device (not yet open)."""
+    from softnash_study.simulator.batch import participant_seed
+    from softnash_study.simulator.participant import draw_participant
+
+    p = s.p
+    s.params = draw_participant(p.population, participant_seed(p.study.seed, s.pid)) if s.backend == "sim" else None
+    haptic.warm_up(s.ui, p, s.gains.modes[0])  # no compilation, no long collection once forces are on
+    s.display = start_display(opts, p, s.hardware, s.backend == "mouse", s.ui)
+    s.device = haptic.open_device(s.backend, s.loaded, s.pid, s.display, ui=s.ui, interactive=s.interactive,
+                                  no_watchdog=opts.no_watchdog)
+    _check_stop(s.stop, "before the first trial")
+
+
+def _with_device(s: Session, opts: SessionOptions, new: bool) -> None:
+    """Open the device (and the LSL streams), run the trials, close everything; the end table."""
+    p = s.p
+    status = "interrupted"
+    try:
+        _open(s, opts)
+        with s.device:
+            s.info = s.device.info()
+            # LSL before the file: a required stream that is not there leaves nothing behind
+            s.streams = start_streams(opts, p, s.pid, s.ui)
+            s.streams.marker("session_start", study=p.study.name, protocol_sha256=s.loaded.sha256, blind=s.ui.blind,
+                             trials=len(s.planned))
+            if not new:
+                haptic.check_same_unit(s.path, s.info, force=opts.force, ui=s.ui)
+            s.ui.experimenter(f"device: {s.info.model} ({s.info.backend}), force limit {p.safety.max_force_N:g} N, "
+                              f"{'real time' if s.realtime else 'as fast as possible'}")
+            _trials(s)
+            status = "finished"
+    finally:
+        s.streams.close(status)
+        s.ui.streams = None
+        if s.display is not None:
+            s.display.close()
+    s.result.trials = file_table(s.path)  # every trial in the file, from all runs of the command
+    state = s.state()
+    s.result.finished = bool(state.finished and state.closed)
+    if s.result.finished:
+        s.ui.participant("\nThank you, the session is complete.")
+
+
+def _trials(s: Session) -> None:
+    """The trials, in schedule order, with the menu between them and the question after the last."""
+    from softnash_study import storage
+
+    while True:
+        state = s.state()
+        nxt = storage.PlannedTrial(1, *s.planned[0]) if state is None else state.next_trial
+        _check_stop(s.stop, "between trials")
+        if nxt is None:
+            if state.missing_questionnaires:
+                finish_open_questionnaires(s)
+                continue
+            if s.interactive and after_last_trial(s.ui, s.path, s.planned, s.qnames) == "again":
+                continue
+            storage.append_events(s.path, [storage.Event(now_iso(), "finish", None, "")])
+            return
+        if s.interactive:
+            action = between_trials(s.ui, s.path, nxt, s.planned, s.qnames, s.ensure_file)
+            if action == "quit":
+                done = len(state.complete) if state is not None else 0
+                raise SessionInterrupted(f"session paused by the experimenter after {done} "
+                                         "trials; run the same command to resume")
+            if action == "again":
+                continue
+        run_scheduled_trial(s, nxt)  # after a force-off (interactive): the menu, then the same trial again

@@ -9,6 +9,7 @@ sets a flag (:func:`sigint_to_flag`); blocking terminal reads are interruptible
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 import time
@@ -52,6 +53,20 @@ class SessionUI:
     def participant(self, text: str) -> None:
         print(text, file=self.out, flush=True)
 
+    def discard_typed_ahead(self) -> None:
+        """Drop keys typed before now (during a trial or a countdown) on a terminal, so that
+        they never answer a question that was not yet shown (``tcflush`` of its input)."""
+        try:
+            fd = self.inp.fileno()
+        except (AttributeError, OSError, ValueError):
+            return
+        if not os.isatty(fd):
+            return
+        import termios
+
+        with contextlib.suppress(termios.error, OSError):
+            termios.tcflush(fd, termios.TCIFLUSH)
+
     def ask(self, prompt: str) -> str:
         """Read one line from the experimenter (interactive only); EOF ends the session."""
         print(prompt, end="", file=self.err, flush=True)
@@ -85,7 +100,9 @@ class SessionUI:
                 now = time.monotonic()
                 if now - last[0] >= 0.1:
                     last[0] = now
-                    prog.update(task, completed=t, info=f"error {err_mm:5.1f} mm  force {force_N:4.1f} N")
+                    # blind: no live figure that would give the mode away
+                    info = "" if self.blind else f"error {err_mm:5.1f} mm  force {force_N:4.1f} N"
+                    prog.update(task, completed=t, info=info)
                     prog.refresh()
 
             yield update

@@ -119,7 +119,7 @@ def test_run_with_lsl_streams_everything_and_records_the_emg(tmp_path):
     listener = Listener(emg_name)
     listener.start()
     proto = lsl_protocol(tmp_path, f"    - {{name: {emg_name}, type: EMG}}\n")
-    cmd = [sys.executable, "-m", "softnash_study", "run", str(proto), "--participant", "L01", "--device", "sim",
+    cmd = [sys.executable, "-m", "softnash_study", "run", str(proto), "--participant", "L01", "--device", "sim", "--pilot",
            "--answers", str(ANSWERS), "--data", str(tmp_path / "data"), "--realtime", "--no-display"]
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=240)
     time.sleep(1.0)  # the last chunks are in flight
@@ -217,7 +217,7 @@ def test_run_with_lsl_streams_everything_and_records_the_emg(tmp_path):
 def test_a_required_stream_that_never_appears_refuses_cleanly(tmp_path):
     proto = lsl_protocol(tmp_path, "    - {name: never-there-amp}\n").read_text().replace("wait_s: 10", "wait_s: 0.5")
     (tmp_path / "lsl.yaml").write_text(proto)
-    cmd = [sys.executable, "-m", "softnash_study", "run", str(tmp_path / "lsl.yaml"), "--participant", "L02",
+    cmd = [sys.executable, "-m", "softnash_study", "run", str(tmp_path / "lsl.yaml"), "--pilot", "--participant", "L02",
            "--device", "sim", "--answers", str(ANSWERS), "--data", str(tmp_path / "data"), "--no-display"]
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr

@@ -202,6 +202,19 @@ def test_back_at_confirmation_keeps_answer_when_b_again():
     assert result.attrs["changes"] == 0
 
 
+def test_enter_keeps_a_previous_answer_and_its_time():
+    """At "(your previous answer: 30)" Enter keeps 30 (and the response time of the prompt that gave
+    it); at an item never answered an empty line is still refused."""
+    # item 3 asked again at the summary: Enter; then b at the summary asks item 6 again: Enter
+    lines = [("", 1.0), ("10", 2.0), ("20", 1.0), ("30", 3.0), ("40", 1.0), ("50", 1.0), ("60", 1.0),
+             ("3", 0.5), ("", 7.0), ("b", 0.5), ("", 0.5), ("y", 1.0)]
+    result, out = run(TLX, lines)
+    assert result.values == [10, 20, 30, 40, 50, 60]
+    assert out.count("(your previous answer: 30)") == 1 and "Enter keeps 30" in out
+    assert result.response_times_s == pytest.approx([3.0, 1.0, 3.0, 1.0, 1.0, 1.0])
+    assert result.attrs["changes"] == 0
+
+
 def test_response_times_from_prompt_to_valid_answer():
     clock_lines = [("abc", 1.0), ("3", 2.0), ("4", 0.5), ("b", 1.5), ("5", 4.0), ("2", 0.25)]
     q = custom()

@@ -255,8 +255,8 @@ def test_demo_never_overwrites(repo: Path, tmp_path: Path, fake_venv: Path) -> N
     res = run(repo, "scripts/demo.sh", no_python_path(tmp_path), "--realtime")
     assert res.returncode == 0, res.stderr
     assert calls_of(fake_venv)[-1] == ["softnash", "run", "protocols/quick.yaml", "--participant", "DEMO-2",
-                                       "--device", "sim", "--answers", "protocols/answers-example.yaml",
-                                       "--realtime"]
+                                       "--device", "sim", "--pilot", "--data", "data", "--answers",
+                                       "protocols/answers-example.yaml", "--realtime"]
     assert (repo / "data" / "DEMO.h5").read_bytes() == b"an earlier session"
     assert "data/DEMO-2.h5" in res.stdout and ". .venv/bin/activate" in res.stdout
     assert "softnash export data/DEMO-2.h5" in res.stdout

@@ -34,7 +34,7 @@ def active_protocol(folder: Path, quick_yaml: Path, *, allow: bool | None) -> Pa
 def run(protocol: Path, folder: Path, device: str, pid: str = "P01"):
     (folder / "A.yaml").write_text(f"soas: {SOAS}\ntlx: {TLX}\n")
     return CliRunner().invoke(app, ["run", str(protocol), "--participant", pid, "--device", device, "--no-realtime",
-                                    "--no-display", "--answers", str(folder / "A.yaml"), "--data",
+                                    "--no-display", "--pilot", "--answers", str(folder / "A.yaml"), "--data",
                                     str(folder / "data")])
 
 

@@ -74,6 +74,8 @@ def cli(*args, input=None):
 def run_cmd(data: Path, participant: str = "P01", *extra, protocol: Path = QUICK, answers: Path | None = None,
             input=None):
     args = ["run", protocol, "--participant", participant, "--device", "sim", "--data", data]
+    if "--schedule" not in map(str, extra):  # no schedule: a pilot (a generated order)
+        args.append("--pilot")
     if answers is not None:
         args += ["--answers", answers]
     return cli(*args, *extra, input=input)
@@ -216,7 +218,7 @@ def test_cli_end_to_end_writes_a_complete_contract_file_and_refuses_a_second_run
 
 
 def test_subprocess_end_to_end(work):
-    cmd = [sys.executable, "-m", "softnash_study", "run", str(QUICK), "--participant", "P07", "--device", "sim",
+    cmd = [sys.executable, "-m", "softnash_study", "run", str(QUICK), "--participant", "P07", "--device", "sim", "--pilot",
            "--answers", str(work / "A.yaml"), "--data", str(work / "out")]
     res = subprocess.run(cmd, cwd=work, capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=120)
     assert res.returncode == 0, res.stderr
@@ -262,14 +264,18 @@ def test_a_schedule_file_gives_order_and_seeds(work):
         assert f["schedule"].attrs["pilot"] == np.False_
         assert int(f["schedule"].attrs["sequence"]) == row.sequence
     assert "pilot" not in res.stderr
-    # the protocol's schedule in schedules/ is found without --schedule
-    (work / "schedules").mkdir()
-    (work / "schedules" / sched_path.name).write_text(sched_path.read_text())
+    # the protocol's schedule in the study's schedules/ (beside the protocol's folder) is found
+    # without --schedule
+    (work / "study" / "protocols").mkdir(parents=True)
+    (work / "study" / "schedules").mkdir()
+    proto = work / "study" / "protocols" / "quick.yaml"
+    proto.write_text(QUICK.read_text())
+    (work / "study" / "schedules" / sched_path.name).write_text(sched_path.read_text())
     row2 = sched.participants[1]
     assert [t.mode for t in row2.trials] != [t.mode for t in row.trials]
-    res = run_cmd(work / "data", row2.id, answers=work / "A.yaml")
+    res = cli("run", proto, "--participant", row2.id, "--device", "sim", "--answers", work / "A.yaml")
     assert res.exit_code == 0, res.output
-    assert planned_of(work / "data" / f"{row2.id}.h5") == [(t.mode, int(t.seed)) for t in row2.trials]
+    assert planned_of(work / "study" / "data" / f"{row2.id}.h5") == [(t.mode, int(t.seed)) for t in row2.trials]
 
 
 def test_participant_not_in_the_schedule_exits_2(work):
@@ -353,14 +359,15 @@ def answer_at_pty(child, values, *, first_bad: str | None = None) -> None:
     child.send("y\n")
 
 
-MENU = b"[Enter] start, r repeat last, s skip, n note, p pause, q quit: "
+MENU = b"[Enter] start, r N repeat trial N, s skip, u N undo skip, n note, p pause, q quit: "
 
 
 def test_session_under_a_pty_with_the_experimenter_menu(work, pty_spawn):
     """A person at the terminal: start with Enter, answer (one bad answer), add a
     note, repeat trial 1, pause and resume, run trial 2, skip trial 3 with a reason."""
     protocol = derived_protocol(work, "quick-countdown.yaml", countdown_s="0.5")
-    child = pty_spawn([sys.executable, "-m", "softnash_study", "run", str(protocol), "--participant", "P05", "--device",
+    child = pty_spawn([sys.executable, "-m", "softnash_study", "run", str(protocol), "--pilot", "--participant", "P05",
+                       "--device",
                  "sim", "--data", str(work / "data")], cwd=work)
     s1, t1 = [1, 2, 3, 4, 5, 6, 7, 1, 2, 3], [5, 10, 15, 20, 25, 30]
     s1b, t1b = [4, 4, 4, 4, 4, 4, 4, 4, 4, 4], [50, 50, 55, 50, 50, 50]
@@ -381,6 +388,8 @@ def test_session_under_a_pty_with_the_experimenter_menu(work, pty_spawn):
         child.send("r\n")
         child.expect(b"reason for repeating trial 1: ")
         child.send("participant sneezed\n")
+        child.expect(b"[y/N]: ")
+        child.send("y\n")
         head = child.expect(MENU)
         assert b"next: trial 1/3" in head
         child.send("\n")
@@ -399,6 +408,10 @@ def test_session_under_a_pty_with_the_experimenter_menu(work, pty_spawn):
         child.send("s\n")
         child.expect(b"reason for skipping trial 3")
         child.send("participant tired\n")
+        child.expect(b"[y/N]: ")
+        child.send("y\n")
+        child.expect(b"repeat any trial? [N/Enter to finish]: ")
+        child.send("\n")
         child.expect(b"session complete")
         code = child.finish()
     finally:
@@ -417,12 +430,12 @@ def test_session_under_a_pty_with_the_experimenter_menu(work, pty_spawn):
     assert old.questionnaires["soas"].values == s1 and old.questionnaires["tlx"].values == t1
     ev = [(e.kind, e.trial_index, e.text) for e in d.events]
     # notes and pauses concern the trial about to run; a repeat the trial repeated
-    assert [e[:2] for e in ev] == [("note", 2), ("repeat", 1), ("pause", 2), ("resume", 2), ("skip", 3)]
+    assert [e[:2] for e in ev] == [("note", 2), ("repeat", 1), ("pause", 2), ("resume", 2), ("skip", 3), ("finish", None)]
     assert ev[0][2] == "cable checked" and ev[1][2] == "participant sneezed" and ev[4][2] == "participant tired"
     for e in d.events:
         iso_tz(e.time)
     st = storage.session_state(path, questionnaire_names=QNAMES)
-    assert st.finished and st.skipped == [3]
+    assert st.finished and st.closed and st.skipped == [3]
 
 
 # --------------------------------------------------------------------------- Ctrl-C
@@ -461,7 +474,7 @@ class Reader(threading.Thread):
 
 
 def start_session(args, cwd, env=None):
-    proc = subprocess.Popen([sys.executable, "-m", "softnash_study", "run", *map(str, args)], cwd=cwd,
+    proc = subprocess.Popen([sys.executable, "-m", "softnash_study", "run", "--pilot", *map(str, args)], cwd=cwd,
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env)
     return proc, Reader(proc.stdout), Reader(proc.stderr)
@@ -502,7 +515,7 @@ def test_ctrl_c_during_a_realtime_trial_then_resume(work):
     again = old.load_samples()
     for name in first:
         np.testing.assert_array_equal(again[name], first[name])
-    assert [e.kind for e in d.events] == ["abort", "resume_session"]
+    assert [e.kind for e in d.events] == ["abort", "resume_session", "finish"]
 
 
 #: the fake's settings for whole sessions: a trajectory inside the go-to-start radius (sqrt(1.5) A = 6 mm),
@@ -585,7 +598,7 @@ def test_device_error_mid_trial_on_the_omega6(work, fake_dhd, monkeypatch, stick
     if sticky:
         monkeypatch.setenv("FAKE_DHD_FAIL_STICKY", "1")
     pid = assisted_first(QUICK)
-    args = ["run", QUICK, "--participant", pid, "--device", "omega6", "--no-realtime", "--no-display",
+    args = ["run", QUICK, "--participant", pid, "--device", "omega6", "--no-realtime", "--no-display", "--pilot",
             "--answers", work / "A.yaml", "--data", work / "data"]
     res = cli(*args)
     assert res.exit_code == 4, res.output
@@ -736,7 +749,7 @@ def test_a_resume_must_continue_what_the_file_started(work, monkeypatch):
     monkeypatch.chdir(work)
     path = work / "data" / f"{pid}.h5"
     before = path.read_bytes()
-    res = cli("run", QUICK, "--participant", pid, "--device", "omega6", "--no-display", "--answers",
+    res = cli("run", QUICK, "--participant", pid, "--device", "omega6", "--no-display", "--pilot", "--answers",
               work / "A.yaml", "--data", work / "data")
     assert res.exit_code == 2
     (line,) = error_lines(res.stderr)
@@ -762,7 +775,7 @@ def test_blind_session_names_no_mode_on_the_console(tmp_path):
 
     answers = tmp_path / "a.yaml"
     answers.write_text("soas: [5, 5, 4, 6, 3, 5, 4, 4, 5, 3]\ntlx: [30, 20, 25, 40, 35, 15]\n")
-    r = CliRunner().invoke(app, ["run", "protocols/quick.yaml", "--participant", "B1", "--device", "sim",
+    r = CliRunner().invoke(app, ["run", "protocols/quick.yaml", "--participant", "B1", "--device", "sim", "--pilot",
                                  "--answers", str(answers), "--data", str(tmp_path / "d"), "--blind"])
     assert r.exit_code == 0, r.output
     for name in ("CLASSIC", "NASH_2", "NONE"):
@@ -775,14 +788,15 @@ def test_a_session_that_cannot_start_leaves_no_file(tmp_path, monkeypatch):
     """A device that does not open, or scripted answers that miss a trial, write nothing."""
     monkeypatch.setenv("SOFTNASH_DHD_LIB", str(tmp_path / "no-such-libdhd.so"))
     data = tmp_path / "d"
-    r = CliRunner().invoke(app, ["run", "protocols/quick.yaml", "--participant", "N1", "--device", "omega6",
+    r = CliRunner().invoke(app, ["run", "protocols/quick.yaml", "--participant", "N1", "--device", "omega6", "--pilot",
+                                 "--no-display",
                                  "--data", str(data)])
     assert r.exit_code == 4 and not (data / "N1.h5").exists()
     keyed = tmp_path / "k.yaml"
     keyed.write_text("trials:\n  1: {soas: [5,5,4,6,3,5,4,4,5,3], tlx: [30,20,25,40,35,15]}\n")
-    r = CliRunner().invoke(app, ["run", "protocols/quick.yaml", "--participant", "N2", "--device", "sim",
+    r = CliRunner().invoke(app, ["run", "protocols/quick.yaml", "--participant", "N2", "--device", "sim", "--pilot",
                                  "--answers", str(keyed), "--data", str(data)])
     assert r.exit_code == 2 and "no answers for trial 2" in r.output and not (data / "N2.h5").exists()
-    r = CliRunner().invoke(app, ["run", "protocols/quick.yaml", "--participant", "N3", "--device", "sim",
+    r = CliRunner().invoke(app, ["run", "protocols/quick.yaml", "--participant", "N3", "--device", "sim", "--pilot",
                                  "--data", "protocols/quick.yaml"])
     assert r.exit_code == 2 and "--data" in r.output and "internal error" not in r.output

@@ -180,7 +180,7 @@ def run_participant(index: int, work: Path, protocol: Path, answers: Path, tally
     data = work / "data"
     path = data / f"{pid}.h5"
     cmd = [sys.executable, "-m", "softnash_study", "run", str(protocol), "--participant", pid, "--device", "sim",
-           "--answers", str(answers), "--data", str(data), "--realtime", "--no-display"]
+           "--answers", str(answers), "--data", str(data), "--realtime", "--no-display", "--pilot"]
     seen: dict[str, str] = {}
     incomplete_seen: dict[str, str] = {}
     kills = 0

@@ -57,7 +57,7 @@ def short_protocol(folder: Path, *, duration_s: float = 1.5, countdown_s: float 
 
 
 def run(work: Path, protocol: Path, pid: str = "P1", *extra):
-    args = ["run", protocol, "--participant", pid, "--device", "omega6", "--no-display", "--answers",
+    args = ["run", protocol, "--participant", pid, "--device", "omega6", "--no-display", "--pilot", "--answers",
             work / "A.yaml", "--data", work / "data", *extra]
     return runner.invoke(app, [str(a) for a in args])
 
@@ -148,7 +148,7 @@ def test_host_stall_mid_trial_ends_it_as_incomplete_then_resume(work, fake_dhd, 
 
 
 def _start(args, cwd, env):
-    proc = subprocess.Popen([sys.executable, "-m", "softnash_study", "run", *map(str, args)], cwd=cwd,
+    proc = subprocess.Popen([sys.executable, "-m", "softnash_study", "run", "--pilot", *map(str, args)], cwd=cwd,
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env)
     lines: list[str] = []
