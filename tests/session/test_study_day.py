@@ -257,7 +257,10 @@ def test_blind_is_stored_and_survives_a_resume(tmp_path):
     # the Omega.6 is blind by default (--no-blind shows the modes)
     hw = ["run", proto, "--device", "omega6", "--no-display", "--no-realtime", "--pilot", "--data",
           tmp_path / "data", "--answers", tmp_path / "B.yaml"]
-    fake = {"SOFTNASH_DHD_LIB": library_path(), "FAKE_DHD_LOG": str(tmp_path / "dhd.log")}
+    # the fake's trajectory inside the go-to-start radius, and a watchdog tolerance for a loaded machine
+    # (as tests/session/test_session.py's OMEGA_SESSION_FAKE)
+    fake = {"SOFTNASH_DHD_LIB": library_path(), "FAKE_DHD_LOG": str(tmp_path / "dhd.log"),
+            "FAKE_DHD_AMPLITUDE": "0.005", "FAKE_DHD_WATCHDOG_SLACK_MS": "200"}
     res = run([*hw, "--participant", "H1"], [], fake)
     assert res.returncode == 0, res.stderr
     assert not any(m in res.stderr + res.stdout for m in modes)
