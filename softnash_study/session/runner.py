@@ -127,6 +127,7 @@ def _setup(opts: SessionOptions, ui: SessionUI, stop) -> tuple[Session, object]:
     """Everything checked before anything is written: protocol, device name, folders, answers."""
     from softnash_study.devices.base import device_class
     from softnash_study.questionnaires import ScriptedAnswers, load_questionnaires
+    from softnash_study.session.streaming import SessionStreams
     from softnash_study.tuning import refuse_adaptive
 
     loaded = load_protocol(opts.protocol)
@@ -143,8 +144,6 @@ def _setup(opts: SessionOptions, ui: SessionUI, stop) -> tuple[Session, object]:
     ui.blind = ui.blind or (opts.blind if opts.blind is not None else hardware)
     interactive = opts.interactive if opts.interactive is not None else (answers is None and ui.inp.isatty())
     ui.interactive = interactive
-    from softnash_study.session.streaming import SessionStreams
-
     s = Session(ui=ui, stop=stop, loaded=loaded, pid=opts.participant, path=path, backend=backend, hardware=hardware,
                 simulated=backend != "omega6", interactive=interactive, questionnaires=questionnaires, answers=answers,
                 realtime=opts.realtime if opts.realtime is not None else backend in ("omega6", "mouse"),
@@ -167,10 +166,12 @@ def session_lock(path: Path, pid: str):
     lock = storage.participant_lock(path, timeout_s=0.0)
     try:
         lock.__enter__()
-    except StorageError:
+    except StorageError as exc:
         holder = storage.lock_holder(path)
-        who = f"process {holder[0]} since {holder[1]}" if holder else "another process"
-        raise InputError(f"{pid} is being run by {who} ({path}); wait for it to end, or stop it first") from None
+        if holder is None:  # no lock file can be made (a read-only folder), or its holder could not name itself
+            raise InputError(f"--data: {exc}") from None
+        raise InputError(f"{pid} is being run by process {holder[0]} since {holder[1]} ({path}); wait for it to "
+                         "end, or stop it first") from None
     try:
         yield
     finally:

@@ -132,7 +132,7 @@ def _servo(s: Session, nxt, mg, target):
 
     p, ui = s.p, s.ui
     stream = s.streams.trial(s.device, n_samples=p.trial.n_samples, trial=nxt.index, mode=nxt.mode, seed=nxt.seed)
-    with ui.trial_progress(p.trial.duration_s, f"trial {nxt.index} {ui.mode(nxt.mode)}") as upd:
+    with ui.trial_progress(p.trial.duration_s, f"trial {nxt.index}" + ("" if ui.blind else f" {nxt.mode}")) as upd:
         outcome = run_trial(device=s.device, protocol=p, mode=mg, target=target, trial_index=nxt.index,
                             seed=nxt.seed, realtime=s.realtime, stop=s.stop,
                             on_progress=lambda k, e, f: upd(k * p.trial.dt, e * 1e3, f),
@@ -166,7 +166,7 @@ def _stopped(s: Session, nxt, rec: TrialRecord, outcome) -> str:
     reason = rec.attrs.get("abort_reason", "")
     save_trial(s.path, rec, events=[storage.Event(now_iso(), "abort", nxt.index, reason)], rescue_dir=s.rescue_dir)
     s.streams.marker("abort", trial=nxt.index, text=reason)
-    s.ui.experimenter(f"trial {nxt.index} {s.ui.mode(nxt.mode)} stopped after {rec.n_samples} samples: {reason}; "
+    s.ui.experimenter(f"trial {nxt.index} ({s.ui.mode(nxt.mode)}) stopped after {rec.n_samples} samples: {reason}; "
                       "saved as incomplete")
     if outcome.error is not None:
         raise DeviceError(f"{outcome.error} (forces zeroed, device closed, trial {nxt.index} saved "

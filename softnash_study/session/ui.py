@@ -45,7 +45,7 @@ class SessionUI:
 
     def mode(self, name: str) -> str:
         """A mode's name for the console: hidden in a double-blind session (the file records it)."""
-        return "(mode hidden)" if self.blind else name
+        return "mode hidden" if self.blind else name
 
     def experimenter(self, text: str) -> None:
         print(f"[experimenter] {text}", file=self.err, flush=True)

@@ -103,8 +103,10 @@ def test_velocity_is_the_filtered_finite_difference():
             u, v = _pixel(q)
             dev.inject_pointer(x_px=u, y_px=v, time_s=t)  # a 60 Hz display would write about every 16 ms
             end = t + 1 / 60
-            while time.monotonic() < end:
+            while True:  # at least one read, also when a loaded machine kept this process off the CPU past `end`
                 _, vel, _ = _read(dev)
+                if time.monotonic() >= end:
+                    break
                 time.sleep(0.001)
             vs.append(vel.copy())
         late = np.array(vs[len(vs) // 2:])

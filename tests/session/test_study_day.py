@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 
 from softnash_study import storage
 
@@ -285,3 +286,24 @@ def test_the_omega6_refuses_to_start_without_a_participant_screen(tmp_path):
     assert "--no-display" in line
     assert not (tmp_path / "data" / "S1.h5").exists()
     assert not (tmp_path / "dhd.log").exists() or "dhdOpen" not in (tmp_path / "dhd.log").read_text()
+
+
+def test_a_data_folder_without_room_for_the_lock_is_not_a_running_session(tmp_path):
+    """A read-only data folder (a read-only mount, as root) refuses naming the folder, not another process."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a read-only tmpfs needs root")
+    mnt = tmp_path / "ro"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs")
+    try:
+        (mnt / "data").mkdir()
+        assert subprocess.run(["mount", "-o", "remount,ro", str(mnt)], capture_output=True).returncode == 0
+        res = subprocess.run([sys.executable, "-m", "softnash_study", "run", str(protocol(tmp_path)), "--participant",
+                              "R9", "--device", "sim", "--pilot", "--data", str(mnt / "data")], cwd=tmp_path, env=env(),
+                             stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+    assert res.returncode == 2, res.stderr
+    (line,) = [ln for ln in res.stderr.splitlines() if ln.startswith("Error:")]
+    assert line.startswith("Error: --data: ") and "lock file" in line and "being run" not in line, line
