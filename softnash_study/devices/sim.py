@@ -31,7 +31,7 @@ import numpy as np
 from softnash_study.config.protocol import SimDevice as SimSettings
 from softnash_study.control.estimator import DEFAULT_VELOCITY_WINDOW_S, window_samples
 from softnash_study.devices.base import Device, DeviceInfo
-from softnash_study.errors import DeviceError
+from softnash_study.errors import DeviceError, ModelError
 from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
 from softnash_study.simulator.participant import OperatorTrial
 
@@ -106,7 +106,7 @@ class SimWorld:
         self.x0_position = np.ascontiguousarray(np.array(start, dtype=float).reshape(B, 3))
         self._m = np.zeros((B, 6))  # the measurement (float64, contiguous)
         if not (int(window) >= 1 and dt > 0):
-            raise ValueError(f"window, dt: expected W >= 1 and T > 0 but found {window}, {dt}")
+            raise ModelError(f"sim: velocity window must be >= 1 sample and dt > 0, got W = {window}, dt = {dt}")
         self.window = int(window)
         self.WT = self.window * float(dt)  # W T, s
         self.ring = np.zeros((B, self.window, 3))  # the estimator's last W measured positions

@@ -173,3 +173,11 @@ def test_fast_path_equals_the_recorded_samples_with_another_window():
             assert getattr(f, name) == pytest.approx(getattr(ref, name), rel=1e-9), name
     base = simulate_metrics(parse_protocol(open("protocols/softnash-omega6.yaml").read()), specs, n_samples=n, batch=3)
     assert [f.conflict_J for f in fast] != [b.conflict_J for b in base]  # the window changes the result
+
+
+def test_a_window_below_one_sample_is_a_model_error():
+    from softnash_study.errors import ModelError
+
+    with pytest.raises(ModelError, match="velocity window"):
+        SimWorld(trials=[_constant_force_trial(50, 1e-3, 0.5, np.zeros(3))], target=np.zeros((1, 50, 3)),
+                 sensor=SimSettings(), n_samples=50, chunk=10, window=0, dt=1e-3)
