@@ -15,6 +15,7 @@ from softnash_study.calibration.spec import apply_values, check_spec, parse_spec
 from softnash_study.calibration.targets import METRICS, load_targets
 from softnash_study.clock import now_iso
 from softnash_study.config.protocol import load_protocol, parse_protocol
+from softnash_study.simulator import MODEL_REVISION
 from softnash_study.errors import InputError
 
 
@@ -75,7 +76,8 @@ def calibrate(protocol_path: Path, *, target: Path, free: Sequence[str], studies
     if out.resolve() == Path(protocol_path).resolve():
         raise InputError(f"--out: {out} is the input protocol; the calibrated protocol needs a new file")
     folder = out.parent / f"{out.stem}.calibration"
-    args = {"protocol_sha256": lp.sha256, "target_sha256": table.sha256, "studies": studies,
+    args = {"protocol_sha256": lp.sha256, "simulator_model": MODEL_REVISION, "target_sha256": table.sha256,
+            "studies": studies,
             "participants": participants, "seed": seed, "budget": budget, "hold_out": list(held),
             "free": [[p.path, p.low, p.high, p.log] for p in params]}
     plan = make_plan(lp, studies=studies, participants=participants, seed=seed)

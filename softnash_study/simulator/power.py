@@ -28,6 +28,7 @@ import numpy as np
 
 from softnash_study import __version__
 from softnash_study.errors import InputError, SessionInterrupted
+from softnash_study.simulator import MODEL_REVISION
 from softnash_study.simulator.cluster import check_workers, close, dask_client
 
 ARGS_FILE = "power-args.json"
@@ -131,6 +132,10 @@ def _saved_args(out: Path, args: dict) -> None:
             saved = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
             raise InputError(f"--out: {path} is unreadable ({exc}); choose another folder") from None
+        if saved.get("simulator_model") != args["simulator_model"]:
+            raise InputError(f"--out: {out} holds results of simulator model revision "
+                             f"{saved.get('simulator_model', 1)}, this is revision {args['simulator_model']} "
+                             "(the simulated numbers changed); they cannot be continued: choose another folder")
         for key, value in args.items():
             if saved.get(key) != value:
                 raise InputError(f"--out: {out} holds a power analysis with other arguments ({key}: saved "
@@ -172,7 +177,8 @@ def run_power(loaded, *, participants: Sequence[int], studies: int, out_dir: Pat
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out: {out} exists and is not a folder")
-    args = {"protocol_sha256": loaded.sha256, "participants": ns, "studies": int(studies), "seed": seed,
+    args = {"protocol_sha256": loaded.sha256, "simulator_model": MODEL_REVISION, "participants": ns,
+            "studies": int(studies), "seed": seed,
             "chunk_studies": chunk, "software": f"softnash-study {__version__}"}
     out.mkdir(parents=True, exist_ok=True)
     _saved_args(out, args)

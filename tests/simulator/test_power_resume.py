@@ -84,3 +84,23 @@ def test_a_folder_with_other_content_is_refused(tmp_path):
     r = _run(tmp_path / "o", "--participants", "4", "--studies", "2")
     assert r.returncode == 2 and "is not empty and holds no power analysis" in r.stderr
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["notes.txt"]
+
+
+def test_results_of_an_earlier_simulator_model_are_not_continued(tmp_path):
+    """A folder saved by an earlier simulator model revision (its args have no or another
+    simulator_model) is refused, so a resume never mixes the numbers of two models."""
+    from softnash_study.config.protocol import load_protocol
+    from softnash_study.simulator import MODEL_REVISION
+    from softnash_study.simulator.power import run_power
+
+    out = tmp_path / "o"
+    run_power(load_protocol("protocols/quick.yaml"), participants=[4], studies=2, out_dir=out, seed=3, workers=1)
+    args = json.loads((out / "power-args.json").read_text())
+    assert args["simulator_model"] == MODEL_REVISION
+    del args["simulator_model"]  # as the first release wrote it
+    (out / "power-args.json").write_text(json.dumps(args))
+    before = (out / "power.json").read_text()
+    r = _run(out, "--participants", "4", "--studies", "2", "--seed", "3")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert f"simulator model revision 1, this is revision {MODEL_REVISION}" in r.stderr
+    assert (out / "power.json").read_text() == before
