@@ -51,6 +51,11 @@ def run(
                                                                     "force on).")] = False,
     force: Annotated[bool, typer.Option("--force", help="Resume on another device unit (another serial number) "
                                                         "than the session started on.")] = False,
+    info: Annotated[Optional[Path], typer.Option("--info", help="Participant information form answers (YAML "
+                                                                "field: value) instead of asking at the terminal.")] = None,
+    skip_familiarization: Annotated[bool, typer.Option("--skip-familiarization",
+                                                       help="Go straight to the measured trials (logged in the "
+                                                            "file's /events).")] = False,
 ) -> None:
     """Run a participant's scheduled trials with questionnaires after each; resumes an interrupted session."""
     import math
@@ -63,7 +68,7 @@ def run(
                                      data_dir=data, answers=answers, realtime=realtime, display=display,
                                      fullscreen=fullscreen, screen=screen, blind=blind, pilot=pilot, dry_run=dry_run,
                                      rescue_dir=rescue_dir, lsl=lsl, lsl_wait=lsl_wait, no_watchdog=no_watchdog,
-                                     force=force), ui)
+                                     force=force, info=info, skip_familiarization=skip_familiarization), ui)
     if res.dry_run:
         return
     if res.trials:

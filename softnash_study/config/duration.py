@@ -1,4 +1,5 @@
-"""The planned length of one participant's session, from the protocol alone.
+"""The planned length of one participant's session: ``softnash validate`` (the whole session) and
+``softnash run`` (what is left of it, at its start and with ``--dry-run``).
 
     T = T_info + T_fam + T_trials + T_q + T_breaks
 
@@ -6,18 +7,22 @@
     T_fam    = sum over practice trials j of (countdown_s + d_j)
                + [familiarization.questionnaires] * n_practice * t_q
     T_trials = n * (countdown_s + duration_s)
-    T_q      = n * t_q,  t_q = sum over questionnaires of (items * item_s + confirm_s)   (estimated)
+    T_q      = n * t_q,  t_q = sum over questionnaires of (items * item_s + confirm_s)   (estimated;
+               ``run`` uses the mean answering times already in the participant's file)
     T_breaks = sum_{k=1..n} b(k)                              (config.procedure.Breaks.after_trial)
 
 Questionnaire and form times are estimates (:data:`ITEM_S`, :data:`CONFIRM_S`,
 :data:`INFO_FIELD_S`); the rest follows from the protocol's settings.  Time spent at
-the experimenter's menu, on device preparation and on repeated trials is not counted.
+the experimenter's menu, on device preparation and on repeated trials is not counted.  A
+scripted run as fast as possible (not ``paced``) has no countdowns and no breaks.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Mapping, Optional
+
+from softnash_study.errors import InputError
 
 __all__ = ["CONFIRM_S", "INFO_FIELD_S", "ITEM_S", "SessionDuration", "format_duration", "procedure_lines",
            "questionnaire_time_s", "session_duration"]
@@ -76,19 +81,24 @@ def questionnaire_time_s(questionnaire_items: Mapping[str, int]) -> float:
     return float(sum(n * ITEM_S + CONFIRM_S for n in questionnaire_items.values()))
 
 
-def session_duration(protocol, *, n_trials: Optional[int] = None, questionnaire_items: Mapping[str, int],
-                     familiarization: bool = True, info: bool = True) -> SessionDuration:
+def session_duration(protocol, *, n_trials: Optional[int] = None, questionnaire_items: Optional[Mapping[str, int]] = None,
+                     questionnaire_s: Optional[float] = None, familiarization: bool = True, info: bool = True,
+                     paced: bool = True) -> SessionDuration:
     """The planned length of a session of ``protocol`` (see the module docstring).
 
-    ``n_trials`` defaults to one trial per mode; ``questionnaire_items`` maps each
-    questionnaire after a trial to its number of items; ``familiarization=False``
-    (``--skip-familiarization``, or a resume past it) and ``info=False`` (a resume)
-    leave those parts out.
+    ``n_trials`` defaults to one trial per mode.  ``t_q`` is ``questionnaire_s`` when given
+    (``run`` passes the answering times already in the participant's file), else estimated
+    from ``questionnaire_items``, each questionnaire's number of items.
+    ``familiarization=False`` (``--skip-familiarization``, or a resume past it) and
+    ``info=False`` (a resume, or a scripted form) leave those parts out; ``paced=False``
+    (a scripted run as fast as possible) has no countdowns and no breaks.
     """
     p = protocol
     n = len(p.modes) if n_trials is None else int(n_trials)
-    t_q = questionnaire_time_s(questionnaire_items)
-    countdown = p.trial.countdown_s
+    if questionnaire_s is None and questionnaire_items is None:
+        raise InputError("session_duration needs questionnaire_items or questionnaire_s")
+    t_q = float(questionnaire_s) if questionnaire_s is not None else questionnaire_time_s(questionnaire_items)
+    countdown = p.trial.countdown_s if paced else 0.0
     fam = getattr(p, "familiarization", None) if familiarization else None
     fam_s = 0.0
     n_practice = 0
@@ -96,7 +106,7 @@ def session_duration(protocol, *, n_trials: Optional[int] = None, questionnaire_
         n_practice = len(fam.trials)
         fam_s = sum(countdown + t.duration_s for t in fam.trials) + (n_practice * t_q if fam.questionnaires else 0.0)
     form = getattr(p, "participant_info", None) if info else None
-    breaks = getattr(p, "breaks", None)
+    breaks = getattr(p, "breaks", None) if paced else None
     return SessionDuration(
         info_s=0.0 if form is None else len(form.fields) * INFO_FIELD_S,
         familiarization_s=float(fam_s),

@@ -56,6 +56,7 @@ class Phase(IntEnum):
     TRACKING = 2  # scene + progress bar
     MESSAGE = 3  # a text screen (instructions, "trial complete")
     CLOSING = 4  # the display process exits
+    REST = 5  # a break: a calm screen with the message text and the time left
 
 
 class DisplayState(NamedTuple):

@@ -201,6 +201,10 @@ class DisplayClient:
         """Show a text screen (instructions, "Trial complete"); ``\\n`` breaks lines, long lines wrap."""
         self._set(Phase.MESSAGE, message=str(text))
 
+    def show_rest(self, seconds_left: float, text: str) -> None:
+        """Show the rest screen of a break: ``text`` and the time left (``m:ss``) on a calm background."""
+        self._set(Phase.REST, countdown_s=float(seconds_left), message=str(text))
+
     def show_tracking(self) -> None:
         """Show the scene: cursor, target, depth cues, and the progress bar when ``publish`` passes progress."""
         self._set(Phase.TRACKING)

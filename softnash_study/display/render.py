@@ -40,6 +40,8 @@ BAR_TRACK = (40, 44, 58)
 BAR_FILL = (150, 158, 178)
 TARGET = (245, 130, 40)
 CURSOR = (60, 200, 255)
+REST_BACKGROUND = (20, 30, 40)  # a break: dim blue-grey, no scene
+REST_TEXT = (170, 186, 200)
 
 #: sphere radii, m (the target is larger so the cursor can sit inside it visually)
 TARGET_RADIUS_M = 0.006
@@ -237,15 +239,37 @@ def _draw_message(surface: pygame.Surface, message: str) -> None:
         y += step
 
 
+def _draw_rest(surface: pygame.Surface, message: str, seconds_left: float) -> None:
+    """The rest screen: the message in the upper half, the time left (``m:ss``, rounded up) below it."""
+    w, h = surface.get_size()
+    surface.fill(REST_BACKGROUND)
+    size = max(18, h // 20)
+    font = _cache.font(size)
+    lines = _wrap(message, font, int(0.7 * w))
+    step = int(size * 1.3)
+    y = 0.36 * h - step * (len(lines) - 1) / 2
+    for line in lines:
+        if line:
+            _blit_centred(surface, _cache.text(line, size, REST_TEXT), w / 2, y)
+        y += step
+    if math.isfinite(seconds_left):
+        s = max(0, math.ceil(seconds_left - 1e-9))
+        _blit_centred(surface, _cache.text(f"{s // 60}:{s % 60:02d}", max(36, h // 6), REST_TEXT), w / 2, 0.64 * h)
+
+
 def render_frame(surface: pygame.Surface, state: DisplayState, camera: Camera) -> None:
     """Draw ``state`` as seen by ``camera`` into ``surface`` (a window or an off-screen ``pygame.Surface``).
 
     Phases: ``IDLE`` the empty box; ``COUNTDOWN`` the scene with the number
     ``ceil(countdown_s)`` and "Get ready"; ``TRACKING`` the scene and, when
-    ``progress`` is finite, the progress bar; ``MESSAGE``/``CLOSING`` the message text.
+    ``progress`` is finite, the progress bar; ``MESSAGE``/``CLOSING`` the message text;
+    ``REST`` (a break) the message and the time left on a dim background.
     A NaN position (target) draws no cursor (target).
     """
     size = surface.get_size()
+    if state.phase == Phase.REST:
+        _draw_rest(surface, state.message, state.countdown_s)
+        return
     if state.phase in (Phase.MESSAGE, Phase.CLOSING):
         _draw_message(surface, state.message)
         return

@@ -48,6 +48,7 @@ class Session:
     params: Any = None  # the simulated participant (sim backend)
     info: Any = None  # the open device's DeviceInfo
     streams: Any = None  # the session's SessionStreams (LSL, or a do-nothing stand-in)
+    participant_info: Any = None  # storage.ParticipantInfo of a new session's form (stored with the file)
 
     @property
     def p(self):
@@ -60,6 +61,14 @@ class Session:
     def key(self, index: int) -> str:
         return f"{index:02d}_{self.planned[index - 1][0]}"
 
+    def practice_plan(self) -> list[tuple[str, int, float]]:
+        """The familiarization's practice trials ``(mode, seed, duration_s)``, ``first_scheduled`` resolved."""
+        from softnash_study.config.procedure import practice_plan
+
+        plan = practice_plan(self.p.familiarization, study_seed=self.p.study.seed, participant=self.pid,
+                             first_mode=self.planned[0][0])
+        return [(t.mode, t.seed, t.duration_s) for t in plan]
+
     def state(self):
         """The participant's :class:`~softnash_study.storage.SessionState`, or None before the file exists."""
         from softnash_study import storage
@@ -67,9 +76,10 @@ class Session:
         return storage.session_state(self.path, questionnaire_names=self.qnames) if self.path.exists() else None
 
     def ensure_file(self) -> None:
-        """Create the participant file when something first has to be stored (a trial
-        starting, an event), with the open device's provenance: a session quit before that
-        leaves no file, so nothing ties the participant to a backend yet."""
+        """Create the participant file when something first has to be stored (a practice trial
+        or a trial starting, an event), with the open device's provenance, the familiarization's
+        plan (/practice) and the information form's answers (/participant): a session quit
+        before that leaves no file, so nothing ties the participant to a backend yet."""
         from softnash_study import storage
         from softnash_study.session.haptic import provenance
 
@@ -78,5 +88,6 @@ class Session:
         device = provenance(self.backend, self.info) if self.info is not None else {"backend": self.backend}
         storage.create_participant_file(self.path, participant=self.pid, loaded_protocol=self.loaded,
                                         schedule_trials=self.planned, schedule_meta=self.meta,
-                                        simulated=self.simulated, device=device, attrs={"blind": bool(self.ui.blind)})
+                                        simulated=self.simulated, device=device, attrs={"blind": bool(self.ui.blind)},
+                                        practice_plan=self.practice_plan(), participant_info=self.participant_info)
         self.ui.experimenter(f"new session {self.pid}: {self.path}")

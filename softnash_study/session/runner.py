@@ -45,10 +45,13 @@ from softnash_study.errors import InputError, SessionInterrupted, StorageError
 from softnash_study.session import haptic
 from softnash_study.session.context import Session, SessionResult
 from softnash_study.session.menu import after_last_trial, between_trials
+from softnash_study.session.breaks import break_after_trial
+from softnash_study.session.info import participant_info
 from softnash_study.session.opening import refuse_active_modes, start_display, start_streams
+from softnash_study.session.practice import familiarization, practice_left
 from softnash_study.session.resume import check_resume, participant_path
 from softnash_study.session.study import plan_for, study_folders
-from softnash_study.session.summary import TrialSummary, estimate_text, file_table, questionnaire_seconds
+from softnash_study.session.summary import TrialSummary, file_table, questionnaire_seconds
 from softnash_study.session.trial_run import finish_open_questionnaires, run_scheduled_trial
 from softnash_study.session.ui import SessionUI, sigint_to_flag
 
@@ -76,6 +79,8 @@ class SessionOptions:
     lsl_wait: bool = True  # wait for (and require) the protocol's lsl.record streams
     no_watchdog: bool = False  # run the Omega.6 without its firmware watchdog (a warning)
     force: bool = False  # resume on another device unit (another serial number)
+    info: Optional[Path] = None  # participant information from a file instead of the terminal
+    skip_familiarization: bool = False  # go straight to the measured trials (logged in /events)
 
 
 def run_session(opts: SessionOptions, ui: SessionUI) -> SessionResult:
@@ -112,12 +117,14 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
         if not new:
             _resumed_session(s, opts)
         _check_answers(s)
-        ui.experimenter(_estimate(s))
+        for line in _estimate(s, opts, new):
+            ui.experimenter(line)
         if opts.dry_run:
             _print_plan(s, new)
             s.result.dry_run = True
             return s.result
         _check_stop(stop, "while opening the session")
+        s.participant_info = participant_info(s, info_file=opts.info, new=new)
         finish_open_questionnaires(s)
         _with_device(s, opts, new)
     return s.result
@@ -181,7 +188,8 @@ def session_lock(path: Path, pid: str):
 def _new_session(s: Session, opts: SessionOptions, folders) -> None:
     plan = plan_for(s.loaded, s.pid, schedule=opts.schedule, folders=folders, pilot=opts.pilot)
     s.planned, s.meta = plan.trials, plan.meta
-    refuse_active_modes(s.gains, s.p, [mode for mode, _ in s.planned], hardware=s.hardware, ui=s.ui)
+    refuse_active_modes(s.gains, s.p, [mode for mode, _ in s.planned] + [m for m, _, _ in s.practice_plan()],
+                        hardware=s.hardware, ui=s.ui)
     s.ui.experimenter(f"{s.pid}: {plan.source}" + ("" if s.ui.blind or not plan.meta["pilot"] else
                                                    f" ({', '.join(m for m, _ in plan.trials)})"))
 
@@ -201,7 +209,9 @@ def _resumed_session(s: Session, opts: SessionOptions) -> None:
                          f"{len(state.planned)} trials complete); nothing was changed")
     s.planned = [(t.mode, t.seed) for t in state.planned]
     check_resume(s.path, s.pid, s.loaded, opts.schedule, s.backend, s.planned)
-    refuse_active_modes(s.gains, s.p, [t.mode for t in state.planned if t.index not in state.complete],
+    practice = practice_left(s)
+    refuse_active_modes(s.gains, s.p, [t.mode for t in state.planned if t.index not in state.complete]
+                        + ([] if practice is None else [t.mode for t in practice.planned]),
                         hardware=s.hardware, ui=s.ui)
     sched = data.schedule_meta
     source = f"schedule {sched.get('schedule_file')}, row {sched.get('schedule_row', '?')}" \
@@ -230,15 +240,20 @@ def _print_plan(s: Session, new: bool) -> None:
     s.ui.experimenter("dry run: nothing written, no device opened")
 
 
-def _estimate(s: Session) -> str:
-    """trials left x (countdown + trial + questionnaires)."""
+def _estimate(s: Session, opts: SessionOptions, new: bool) -> list[str]:
+    """The planned length of what is left (config.duration.session_duration): the form of a new
+    session, the familiarization left, the trials left with their questionnaires and breaks."""
+    from softnash_study.config.duration import session_duration
+
     state = s.state()
     left = len(s.planned) if state is None else sum(1 for i in range(1, len(s.planned) + 1)
                                                      if i not in state.complete and i not in state.skipped)
-    p = s.p
-    q_s = 0.0 if s.answers is not None else questionnaire_seconds(s.questionnaires, s.path)
-    cd = p.trial.countdown_s if s.realtime or s.interactive else 0.0
-    return estimate_text(left, countdown_s=cd, trial_s=p.trial.duration_s, questionnaire_s=q_s)
+    scripted = s.answers is not None
+    q_s = 0.0 if scripted else questionnaire_seconds(s.questionnaires, s.path)
+    d = session_duration(s.p, n_trials=left, questionnaire_s=q_s, paced=s.realtime or s.interactive,
+                         familiarization=not opts.skip_familiarization and practice_left(s) is not None,
+                         info=new and not scripted)
+    return ["estimated session length:"] + d.lines()
 
 
 def _open(s: Session, opts: SessionOptions):
@@ -271,6 +286,7 @@ def _with_device(s: Session, opts: SessionOptions, new: bool) -> None:
                 haptic.check_same_unit(s.path, s.info, force=opts.force, ui=s.ui)
             s.ui.experimenter(f"device: {s.info.model} ({s.info.backend}), force limit {p.safety.max_force_N:g} N, "
                               f"{'real time' if s.realtime else 'as fast as possible'}")
+            familiarization(s, skip=opts.skip_familiarization)
             _trials(s)
             status = "finished"
     finally:
@@ -309,4 +325,12 @@ def _trials(s: Session) -> None:
                                          "trials; run the same command to resume")
             if action == "again":
                 continue
-        run_scheduled_trial(s, nxt)  # after a force-off (interactive): the menu, then the same trial again
+        if run_scheduled_trial(s, nxt) == "done":  # after a force-off (interactive): the menu, then the same trial
+            _break_after(s, nxt.index)
+
+
+def _break_after(s: Session, index: int) -> None:
+    """The protocol's break after a measured trial (none after the last one to run)."""
+    state = s.state()
+    if state.next_trial is not None:
+        break_after_trial(s, done=len(state.complete), total=len(s.planned), after_trial=index)

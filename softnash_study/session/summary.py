@@ -1,5 +1,6 @@
-"""What the experimenter sees before and after a session: its estimated length and
-the table of every trial in the participant's file.
+"""What the experimenter sees before and after a session: the questionnaires' time for its
+estimated length (:func:`softnash_study.config.duration.session_duration`) and the table of
+every trial in the participant's file.
 """
 
 from __future__ import annotations
@@ -9,8 +10,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
 
-#: assumed seconds per questionnaire item when the file has no answer times yet
-SECONDS_PER_ITEM = 6.0
 
 
 @dataclass
@@ -34,8 +33,10 @@ def timing_text(attrs: dict) -> str:
 
 def questionnaire_seconds(questionnaires: Sequence, path: Optional[Path]) -> float:
     """Seconds for one trial's questionnaires: the mean answering time stored in the file
-    (``duration_s`` of the answers typed so far), else :data:`SECONDS_PER_ITEM` per item."""
+    (``duration_s`` of the answers typed so far), else the estimate of
+    :func:`softnash_study.config.duration.questionnaire_time_s`."""
     from softnash_study import storage
+    from softnash_study.config.duration import questionnaire_time_s
 
     if path is not None and path.exists():
         times = {}
@@ -46,16 +47,7 @@ def questionnaire_seconds(questionnaires: Sequence, path: Optional[Path]) -> flo
                     times.setdefault(name, []).append(float(d))
         if times and all(q.name in times for q in questionnaires):
             return sum(sum(v) / len(v) for v in times.values())
-    return SECONDS_PER_ITEM * sum(q.n_items for q in questionnaires)
-
-
-def estimate_text(n_trials: int, *, countdown_s: float, trial_s: float, questionnaire_s: float) -> str:
-    """``trials x (countdown + trial + questionnaires)``, with the total in minutes."""
-    total = n_trials * (countdown_s + trial_s + questionnaire_s)
-    return (f"estimated session length: {n_trials} trial(s) x ({countdown_s:g} s countdown + {trial_s:g} s trial + "
-            f"~{questionnaire_s:.0f} s questionnaires) = about {total / 60:.0f} min" if total >= 90 else
-            f"estimated session length: {n_trials} trial(s) x ({countdown_s:g} s countdown + {trial_s:g} s trial + "
-            f"~{questionnaire_s:.0f} s questionnaires) = about {total:.0f} s")
+    return questionnaire_time_s({q.name: q.n_items for q in questionnaires})
 
 
 def file_table(path: Path) -> list[TrialSummary]:

@@ -90,15 +90,16 @@ def finish_open_questionnaires(s: Session) -> None:
             save_answers(s.path, idx, s.key(idx), scripted(s, idx, names), rescue_dir=s.rescue_dir)
 
 
-def _prepare(s: Session, nxt):
+def prepare(s: Session, nxt, *, protocol=None):
     """The trial's target and simulated operator; the device briefed (the Omega.6 checks its
-    status: forces it turned off come back on as :func:`haptic.prepare_device` says)."""
+    status: forces it turned off come back on as :func:`haptic.prepare_device` says).
+    ``protocol``: a practice trial's (its own duration), else the session's."""
     from softnash_study.config.targets import generate_target
     from softnash_study.devices.sim import chunk_length
     from softnash_study.simulator.batch import TrialContext
     from softnash_study.simulator.participant import prepare_operator_trial
 
-    p = s.p
+    p = protocol or s.p
     mg = s.gains.mode(nxt.mode)
     n = p.trial.n_samples
     target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt, seed=nxt.seed)
@@ -116,23 +117,34 @@ def _approach(s: Session, nxt, target) -> None:
                     f"(seed {nxt.seed})")
     ui.participant(f"\nTrial {nxt.index} of {len(s.planned)}. Keep the cursor on the target as closely as you "
                    f"can, moving naturally. It lasts {p.trial.duration_s:g} seconds.")
-    haptic.go_to_start(ui, s.display, s.device, target.position[0], p.start, s.stop, trial_index=nxt.index)
+    bring_to_start(s, target, index=nxt.index, what=f"trial {nxt.index}")
+
+
+def bring_to_start(s: Session, target, *, index: int, what: str, marker: bool = True) -> None:
+    """The handle brought to the start point and the countdown (``what``: ``trial 3``, ``practice
+    trial 1`` in the message of a stop); ``marker``: the LSL countdown marker."""
+    p, ui = s.p, s.ui
+    haptic.go_to_start(ui, s.display, s.device, target.position[0], p.start, s.stop, trial_index=index)
     cd_s = p.trial.countdown_s if s.realtime or s.interactive else 0.0
-    s.streams.marker("countdown", trial=nxt.index, seconds=cd_s)
+    if marker:
+        s.streams.marker("countdown", trial=index, seconds=cd_s)
     haptic.live_countdown(ui, s.display, s.device, cd_s, s.stop, target.position[0])
     if s.stop.is_set():
         why = s.stop.reason if s.stop.reason and "Ctrl-C" not in s.stop.reason else "Ctrl-C"
-        raise SessionInterrupted(f"interrupted before trial {nxt.index} (nothing of it was recorded) ({why}); "
+        raise SessionInterrupted(f"interrupted before {what} (nothing of it was recorded) ({why}); "
                                  "committed trials are safe, run the same command again to resume")
 
 
-def _servo(s: Session, nxt, mg, target):
-    """The servo loop; Ctrl-C only sets the flag (zero force at the next step)."""
+def servo(s: Session, nxt, mg, target, *, protocol=None, label: str = "", streamed: bool = True):
+    """The servo loop; Ctrl-C only sets the flag (zero force at the next step).  ``protocol`` and
+    ``label`` (the progress line) of a practice trial, whose samples are not ``streamed`` on LSL."""
     from softnash_study.servo.trial import run_trial
 
-    p, ui = s.p, s.ui
-    stream = s.streams.trial(s.device, n_samples=p.trial.n_samples, trial=nxt.index, mode=nxt.mode, seed=nxt.seed)
-    with ui.trial_progress(p.trial.duration_s, f"trial {nxt.index}" + ("" if ui.blind else f" {nxt.mode}")) as upd:
+    p, ui = protocol or s.p, s.ui
+    stream = s.streams.trial(s.device, n_samples=p.trial.n_samples, trial=nxt.index, mode=nxt.mode,
+                             seed=nxt.seed) if streamed else None
+    label = label or f"trial {nxt.index}" + ("" if ui.blind else f" {nxt.mode}")
+    with ui.trial_progress(p.trial.duration_s, label) as upd:
         outcome = run_trial(device=s.device, protocol=p, mode=mg, target=target, trial_index=nxt.index,
                             seed=nxt.seed, realtime=s.realtime, stop=s.stop,
                             on_progress=lambda k, e, f: upd(k * p.trial.dt, e * 1e3, f),
@@ -144,9 +156,10 @@ def _servo(s: Session, nxt, mg, target):
     return outcome
 
 
-def _annotate(s: Session, rec: TrialRecord, mg) -> TrialRecord:
+def annotate(s: Session, rec: TrialRecord, mg, *, streamed: bool = True) -> TrialRecord:
     """The trial's LSL streams and the session's attributes of it."""
-    s.streams.finish_trial(rec)
+    if streamed:
+        s.streams.finish_trial(rec)
     rec.attrs["device_backend"] = s.backend
     rec.attrs["device_serial"] = s.info.serial or ""
     rec.attrs.update(haptic.idle_attrs(s.device))
@@ -194,7 +207,7 @@ def _report(s: Session, nxt, rec: TrialRecord) -> None:
 def run_scheduled_trial(s: Session, nxt) -> str:
     """Run trial ``nxt`` (a PlannedTrial) start to end: "done", or :data:`BACK_TO_MENU`;
     raises on a stop (see the runner)."""
-    mg, target = _prepare(s, nxt)
+    mg, target = prepare(s, nxt)
     _approach(s, nxt, target)
     s.ensure_file()  # the file exists from the first trial's start
     if s.display is not None:
@@ -203,8 +216,8 @@ def run_scheduled_trial(s: Session, nxt) -> str:
     # Ctrl-C sets the flag (as everywhere in the session): a second Ctrl-C cannot abort the
     # commit of the samples (the questionnaires, below, are interruptible and stay open for the resume).
     with sigint_to_flag(s.stop):
-        outcome = _servo(s, nxt, mg, target)
-        rec = _annotate(s, outcome.record, mg)
+        outcome = servo(s, nxt, mg, target)
+        rec = annotate(s, outcome.record, mg)
         if not rec.complete:
             return _stopped(s, nxt, rec, outcome)
         _report(s, nxt, rec)
