@@ -290,3 +290,26 @@ def test_the_whole_procedure_at_a_terminal(work, quick_yaml, pty_spawn):
     assert ends[1].endswith("ended by the experimenter")
     took = [float(re.search(r"took ([\d.]+) s", x).group(1)) for x in ends]
     assert all(x < 20 for x in took)
+
+
+def test_dry_run_reports_the_planned_duration_of_what_is_left(work, quick_yaml):
+    """run --dry-run: the form, the familiarization, trials, questionnaires and breaks
+    (config.duration.session_duration, the same as validate), nothing written."""
+    from softnash_study.config.duration import format_duration, session_duration
+    from softnash_study.questionnaires import load_questionnaires
+
+    proc = procedure_protocol(work, quick_yaml)
+    p = load_protocol(proc).protocol
+    res = run(work, "--dry-run", "--realtime")
+    assert res.exit_code == 0, res.output
+    qs = load_questionnaires(p.questionnaires, base_dir=work)
+    d = session_duration(p, questionnaire_items={q.name: q.n_items for q in qs})
+    # b(1) = 0.4, b(2) = 0.8 (every 2nd), none after trial 3; practice: (0.5 + 1.2) + (0.5 + 1.0)
+    assert abs(d.breaks_s - 1.2) < 1e-9 and abs(d.familiarization_s - 3.2) < 1e-9
+    out = res.output
+    assert "participant information (estimated)" in out and "familiarization (2 practice trials)" in out
+    assert f"{'total':<44} {format_duration(d.total_s):>11}" in out
+    assert not (work / "data").exists() or not list((work / "data").glob("*.h5"))
+    # skipping the familiarization leaves it out of the estimate
+    res = run(work, "--dry-run", "--realtime", "--skip-familiarization")
+    assert "familiarization (" not in res.output
