@@ -88,3 +88,45 @@ questionnaires:                 # after every trial
   - {name: tlx}                 # NASA-TLX, 6 subscales, 0-100 (Raw TLX)
 
 population: {}                  # simulated participants: defaults, see docs/simulated-participant.md
+
+participant_info:               # asked once at the start of a new session (`run --info FILE` scripts it)
+  title: About you
+  instructions: >-
+    Before we start, three short questions. Your answers are stored with your data under
+    your participant number, not your name.
+  fields:
+    - name: handedness
+      type: choice
+      prompt: Which hand do you write with?
+      choices: [right, left, ambidextrous]
+      eligible: [right]         # paper: "Twelve right-handed volunteers"
+      refusal: >-
+        This study follows the paper, which tested right-handed participants only:
+        the Omega.6 is set up for the right hand. Thank you for volunteering.
+    - name: age
+      type: integer
+      prompt: How old are you (years)?
+      min: 18
+      max: 99
+      simulated_range: [20, 40] # `softnash simulate` draws ages from this range
+    - name: haptic_experience
+      type: choice
+      prompt: How often have you used a force-feedback (haptic) device before?
+      choices: [none, some, regular]
+
+familiarization:                # paper: "a short familiarization block before data collection"
+  instruction: >-
+    First a short practice to get to know the handle and the task. Nothing of the
+    practice is analysed.
+  questionnaires: false         # practice asks no questionnaires
+  trials:
+    - mode: NONE                # the handle without assistance: the task and the display
+      duration_s: 60
+      instruction: >-
+        Practice: keep the cursor on the target as closely as you can, moving naturally.
+        The handle does not help you in this practice trial.
+
+breaks:                         # paper: "Short breaks were provided between trials to reduce fatigue"
+  after_each_trial_s: 30        # at least 30 s after every trial's questionnaires
+  every_n_trials: 4             # and a longer rest at half time (after trial 4 of 8)
+  duration_s: 120

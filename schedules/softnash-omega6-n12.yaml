@@ -1,7 +1,7 @@
 # Counterbalanced schedule made by `softnash schedule`; softnash run reads a participant's row from it.
 # Regenerate it (do not edit it) when the protocol changes: protocol_sha256 must match the protocol.
 study: softnash-omega6
-protocol_sha256: 4ff1c238bc205e71ca8104459e461b69339c9fd5cba0d23808d6384033cce957
+protocol_sha256: 283b5258f128db453d0c4f147f2703c9b6b2b7781de838f4dfbe74cba23b6fa9
 design: williams
 seed: 7
 sequences: 8

@@ -66,7 +66,8 @@ def test_a_bad_contrast_is_one_line_naming_the_field(block, message):
     with pytest.raises(ProtocolError) as e:
         _with("analysis:\n  contrasts:\n" + block)
     text = str(e.value)
-    assert message in text and "\n" not in text and "(line 9" in text, text
+    line = BASE.count("\n") + 3  # the block's contrast line, after the protocol's own lines
+    assert message in text and "\n" not in text and f"(line {line})" in text, text
 
 
 def test_an_unknown_default_reference_names_the_block_field():

@@ -1,4 +1,4 @@
-"""The procedure blocks in a protocol file: one-line errors with lines, what validate prints, stable hashes."""
+"""The procedure blocks in a protocol file: one-line errors with lines, what validate prints, the shipped paper protocol, stable hashes."""
 
 from __future__ import annotations
 
@@ -9,7 +9,9 @@ import pytest
 from typer.testing import CliRunner
 
 from softnash_study.cli import app
+from softnash_study.config.participant_info import ineligibility
 from softnash_study.config.protocol import canonical_json, load_protocol, parse_protocol
+from softnash_study.config.schedule import check_schedule_matches, load_schedule
 from softnash_study.errors import ProtocolError
 
 runner = CliRunner()
@@ -70,6 +72,27 @@ def test_validate_prints_the_procedure_and_the_planned_length(tmp_path, quick_ya
     line = [ln for ln in res.output.splitlines() if ln.strip().startswith("total")]
     assert line and line[0].split(None, 1)[1].strip() == format_duration(total)
     assert "breaks" in res.output and format_duration(130) in res.output
+
+
+def test_the_paper_protocol_declares_the_whole_procedure(omega6_yaml, repo_root):
+    p = load_protocol(omega6_yaml).protocol
+    assert [f.name for f in p.participant_info.fields] == ["handedness", "age", "haptic_experience"]
+    form = p.participant_info
+    ok = {"handedness": "right", "age": 30, "haptic_experience": "none"}
+    assert ineligibility(form, ok) is None
+    why = ineligibility(form, {**ok, "handedness": "left"})
+    assert why.startswith("handedness is 'left'; this protocol admits only: right.") and "right-handed" in why
+    assert ineligibility(form, {**ok, "handedness": "ambidextrous"}) is not None
+    assert p.familiarization.trials and all(t.mode in p.mode_names for t in p.familiarization.trials)
+    assert p.familiarization.questionnaires is False
+    assert p.breaks.after_each_trial_s > 0 and p.breaks.every_n_trials == 4
+    # the shipped schedule was made for this protocol as it is now
+    lp = load_protocol(omega6_yaml)
+    check_schedule_matches(load_schedule(repo_root / "schedules" / "softnash-omega6-n12.yaml"), lp)
+    res = runner.invoke(app, ["validate", str(omega6_yaml)])
+    assert res.exit_code == 0
+    assert "admits only handedness right" in res.output and "breaks         30 s after each trial" in res.output
+    assert "familiarization (1 practice trial)" in res.output and "total" in res.output
 
 
 def test_absent_blocks_are_not_in_the_hash_and_given_ones_are(quick_yaml):
