@@ -43,10 +43,10 @@ from softnash_study.config.protocol import load_protocol
 from softnash_study.control.modes import compute_gains
 from softnash_study.errors import InputError, SessionInterrupted, StorageError
 from softnash_study.session import haptic
-from softnash_study.session.context import Session, SessionResult
-from softnash_study.session.menu import after_last_trial, between_trials
 from softnash_study.session.breaks import break_after_trial
+from softnash_study.session.context import Session, SessionResult
 from softnash_study.session.info import participant_info
+from softnash_study.session.menu import after_last_trial, between_trials
 from softnash_study.session.opening import refuse_active_modes, start_display, start_streams
 from softnash_study.session.practice import familiarization, practice_left
 from softnash_study.session.resume import check_resume, participant_path
