@@ -141,8 +141,8 @@ def run_practice_trial(s: Session, slot, n_planned: int) -> None:
     s.stop.clear()
     s.streams.marker("practice_start", practice=slot.index, mode=slot.mode, seed=slot.seed)
     with sigint_to_flag(s.stop):  # a second Ctrl-C cannot abort the commit of the samples
-        outcome = servo(s, slot, mg, target, protocol=p, label=f"practice {slot.index}" + ("" if ui.blind else f" {slot.mode}"),
-                        streamed=False)
+        label = f"practice {slot.index}" + ("" if ui.blind else f" {slot.mode}")
+        outcome = servo(s, slot, mg, target, protocol=p, label=label, streamed=False)
         rec = annotate(s, outcome.record, mg, streamed=False)
         reason = rec.attrs.get("abort_reason", "")
         events = [] if rec.complete else [storage.Event(now_iso(), "abort", None, f"{what} ({slot.mode}): {reason}")]
