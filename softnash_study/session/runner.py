@@ -1,5 +1,10 @@
 """Participant sessions (``softnash run``): scheduled trials, questionnaires, commits and resume.
 
+Around the trials, when the protocol declares them (docs/procedure.md): the participant
+information form of a new session before the device opens (``session.info``), the
+familiarization's practice trials before the first trial (``session.practice``) and a
+break after each trial's questionnaires but the last (``session.breaks``).
+
 For each scheduled trial, in order::
 
     between trials   experimenter menu (interactive only): start, repeat, skip, undo a skip, note, pause, quit
