@@ -268,6 +268,10 @@ def make_schedule(
     seed = p.study.seed if seed is None else _check_seed(seed)
     if design not in DESIGNS:
         raise InputError(f"design: must be one of {', '.join(DESIGNS)}, got {design!r}")
+    if p.tuning is not None:
+        from softnash_study.config.adaptive_schedule import adaptive_schedule
+
+        return adaptive_schedule(loaded_protocol, participants=participants, seed=seed)
     modes = p.mode_names
     n = len(modes)
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_KEY_DESIGN,)))
@@ -377,6 +381,12 @@ def pilot_schedule(loaded_protocol: LoadedProtocol, participant_id: str) -> Part
     p = loaded_protocol.protocol
     h = int.from_bytes(hashlib.sha256(participant_id.encode("utf-8")).digest()[:16], "big")
     entropy = [p.study.seed, h]
+    if p.tuning is not None:  # the adaptive trials, the comparison order by the ID's hash
+        from softnash_study.config.tuning import adaptive_order
+
+        modes = adaptive_order(p.tuning, h % 2)
+        seeds = distinct_seeds(np.random.SeedSequence(entropy, spawn_key=(_KEY_PILOT, 1)), len(modes))
+        return ParticipantSchedule(participant_id, 0, [ScheduledTrial(m, v) for m, v in zip(modes, seeds)])
     order = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(_KEY_PILOT, 0))).permutation(len(p.modes))
     seeds = distinct_seeds(np.random.SeedSequence(entropy, spawn_key=(_KEY_PILOT, 1)), len(p.modes))
     return ParticipantSchedule(participant_id, 0, [ScheduledTrial(p.modes[int(s)].name, v) for s, v in zip(order, seeds)])
@@ -590,8 +600,8 @@ def parse_schedule(text: str, *, source: str = "<schedule>") -> Schedule:
     if not _SHA256.match(sha):
         raise r.fail(("protocol_sha256",), f"must be 64 lower-case hex digits, got {_show(sha)}")
     design = data["design"]
-    if design not in DESIGNS:
-        raise r.fail(("design",), f"must be one of {', '.join(DESIGNS)}, got {_show(design)}")
+    if design not in DESIGNS + ("adaptive",):
+        raise r.fail(("design",), f"must be one of {', '.join(DESIGNS + ('adaptive',))}, got {_show(design)}")
     seed = r.integer(data["seed"], ("seed",), lo=0)
     modes = [r.string(m, ("modes", i)) for i, m in enumerate(r.listing(data["modes"], ("modes",)))]
     dup = sorted({m for m in modes if modes.count(m) > 1})
@@ -625,7 +635,10 @@ def parse_schedule(text: str, *, source: str = "<schedule>") -> Schedule:
             where_seed[tseed] = (i, j)
             trials.append(ScheduledTrial(mode, tseed))
         got = Counter(t.mode for t in trials)
-        if sorted(got) != sorted(modes) or any(c != 1 for c in got.values()):
+        if design == "adaptive":  # tuning trials, then the comparison: modes repeat (config.tuning.adaptive_order)
+            if sorted(got) != sorted(modes):
+                raise r.fail(loc + ("trials",), f"the trials of {pid} do not use each of the modes ({', '.join(modes)})")
+        elif sorted(got) != sorted(modes) or any(c != 1 for c in got.values()):
             problems = [f"{m} {c} times" for m, c in got.items() if c > 1] + [f"{m} missing" for m in modes if m not in got]
             raise r.fail(loc + ("trials",), f"the order of {pid} is not a permutation of the modes: {', '.join(problems)}")
         people.append(ParticipantSchedule(pid, sequence, trials))
@@ -657,6 +670,15 @@ def load_schedule(path: Union[str, Path]) -> Schedule:
 # --------------------------------------------------------------------------- matching
 
 
+def _schedule_modes(p) -> list[str]:
+    """The modes a schedule of protocol ``p`` holds (an adaptive one: TUNE, RECOMMENDED and the comparison mode)."""
+    if p.tuning is None:
+        return p.mode_names
+    from softnash_study.config.tuning import adaptive_order
+
+    return list(dict.fromkeys(adaptive_order(p.tuning, 0)))
+
+
 def check_schedule_matches(schedule: Schedule, loaded_protocol: LoadedProtocol) -> None:
     """Refuse a schedule made for another protocol.
 
@@ -671,7 +693,7 @@ def check_schedule_matches(schedule: Schedule, loaded_protocol: LoadedProtocol) 
         problems.append(
             f"it was made for protocol {schedule.protocol_sha256[:12]}, not {loaded_protocol.sha256[:12]}"
         )
-    want = loaded_protocol.protocol.mode_names
+    want = _schedule_modes(loaded_protocol.protocol)
     missing = [m for m in want if m not in schedule.modes]
     extra = [m for m in schedule.modes if m not in want]
     if missing:

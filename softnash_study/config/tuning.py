@@ -31,6 +31,11 @@ from softnash_study.config.protocol_base import Range, _Model, _ordered_range
 OBJECTIVE_METRICS = ("rms_mm", "conflict_J", "nfi")
 OBJECTIVE_RATINGS = ("soas", "tlx")
 OBJECTIVE_NAMES = OBJECTIVE_METRICS + OBJECTIVE_RATINGS
+#: The schedule's name of a tuning trial (tau chosen by the optimiser) and of a comparison
+#: trial at the recommended tau; both run an ad-hoc softnash mode with the protocol's weights.
+TUNE_MODE = "TUNE"
+RECOMMENDED_MODE = "RECOMMENDED"
+ADAPTIVE_MODES = (TUNE_MODE, RECOMMENDED_MODE)
 
 
 class TunedParameter(_Model):
@@ -128,6 +133,9 @@ class Tuning(_Model):
 
     def check_against(self, *, mode_names: list[str], questionnaires: list[str]) -> None:
         """Cross-checks with the rest of the protocol (called by Protocol's validator)."""
+        for name in ADAPTIVE_MODES:
+            if name in mode_names:
+                raise ValueError(f"modes: {name} is the name of the adaptive trials (tuning); rename the mode")
         if self.comparison_trials > 0 and self.comparison_mode not in mode_names:
             raise ValueError(f"tuning.comparison_mode must name one of the modes ({', '.join(mode_names)}), "
                              f"got {self.comparison_mode!r}")
@@ -139,3 +147,22 @@ class Tuning(_Model):
     def ratings(self) -> list[str]:
         """The questionnaire scores the objective needs."""
         return [n for n in self.objective if n in OBJECTIVE_RATINGS]
+
+
+def schedule_mode_names(protocol) -> list[str]:
+    """The mode names a schedule row may hold: the protocol's modes, and the adaptive trials' with a tuning block."""
+    names = list(protocol.mode_names)
+    return names + list(ADAPTIVE_MODES) if getattr(protocol, "tuning", None) is not None else names
+
+
+def adaptive_order(tuning: Tuning, k: int) -> list[str]:
+    """The trial modes of participant ``k`` (0-based) of an adaptive protocol, in order.
+
+    ``tuning_trials`` x TUNE, then ``comparison_trials`` pairs of the comparison mode (A) and
+    RECOMMENDED (B): pair j is (A, B) for even j and (B, A) for odd j (ABBA...), and the whole
+    comparison block is mirrored (BAAB...) for odd k, so that across each two participants both
+    conditions hold every comparison position equally often.
+    """
+    a, b = (tuning.comparison_mode, RECOMMENDED_MODE) if k % 2 == 0 else (RECOMMENDED_MODE, tuning.comparison_mode)
+    pairs = [(a, b) if j % 2 == 0 else (b, a) for j in range(tuning.comparison_trials)]
+    return [TUNE_MODE] * tuning.tuning_trials + [m for pair in pairs for m in pair]
