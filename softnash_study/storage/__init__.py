@@ -12,6 +12,7 @@ Modules, by job (each imports only those above it)::
     verify   opening for reading, structure checks (verify_file)
     procedure  practice trials (/practice) and participant information (/participant)
     read     read_participant, session_state (the resume rules)
+    tuning   the adaptive protocol's per-trial tuning record and /tuning (the recommendation)
     write    create_participant_file, commit_trial, commit_questionnaires, append_events,
              retire_trial, write_participant
 
@@ -25,6 +26,7 @@ from softnash_study.storage.procedure import (
     ParticipantInfo, PracticeSlot, PracticeState, commit_practice, commit_practice_questionnaires, practice_state,
 )
 from softnash_study.storage.read import ParticipantData, SessionState, StoredTrial, read_participant, session_state
+from softnash_study.storage.tuning import commit_recommendation
 from softnash_study.storage.verify import verify_file
 from softnash_study.storage.write import (
     append_events,
@@ -38,7 +40,7 @@ from softnash_study.storage.write import (
 __all__ = [
     "ABORTED_NAME", "EVENT_KINDS", "Event", "ParticipantData", "ParticipantInfo", "PlannedTrial", "PracticeSlot",
     "PracticeState", "SessionState", "StoredTrial", "append_events", "commit_practice",
-    "commit_practice_questionnaires", "commit_questionnaires", "commit_trial", "create_participant_file",
+    "commit_practice_questionnaires", "commit_questionnaires", "commit_recommendation", "commit_trial", "create_participant_file",
     "journal_path", "lock_holder", "lock_path", "practice_state",
     "participant_lock", "read_participant", "retire_trial", "session_state", "tmp_path", "verify_file",
     "write_participant",

@@ -36,7 +36,9 @@ def _check_iso(value: Any, *, what: str, allow_empty: bool = False) -> str:
 def _check_schedule(schedule_trials: Any, loaded_protocol: Any) -> list[tuple[str, int]]:
     if not isinstance(schedule_trials, (list, tuple)) or len(schedule_trials) == 0:
         raise InputError(f"schedule_trials must be a non-empty list of (mode, seed), got {schedule_trials!r}")
-    modes = set(loaded_protocol.protocol.mode_names)
+    from softnash_study.config.tuning import schedule_mode_names
+
+    modes = set(schedule_mode_names(loaded_protocol.protocol))
     out = []
     for i, row in enumerate(schedule_trials, start=1):
         if not isinstance(row, (list, tuple)) or len(row) != 2:

@@ -21,6 +21,7 @@ from softnash_study.storage.layout import (
 from softnash_study.storage.procedure import (
     PRACTICE_ABORTED, PRACTICE_GROUP, ParticipantInfo, PracticeSlot, read_participant_info, read_practice_plan,
 )
+from softnash_study.storage.tuning import read_recommendation
 from softnash_study.storage.verify import _check_structure, _open_read
 
 
@@ -147,6 +148,14 @@ class ParticipantData:
     practice_aborted: list[StoredTrial] = field(default_factory=list)
     practice_plan: list[PracticeSlot] = field(default_factory=list)
     info: Optional[ParticipantInfo] = None
+    tuning: Optional[dict[str, Any]] = None  #: ``/tuning``, the adaptive protocol's recommendation
+
+    @property
+    def adaptive(self) -> bool:
+        """The schedule holds tuning trials (an adaptive protocol)."""
+        from softnash_study.config.tuning import TUNE_MODE
+
+        return any(m == TUNE_MODE for m, _ in self.schedule)
 
     def trial(self, trial_index: int) -> Optional[StoredTrial]:
         """The stored trial at a schedule position, or None."""
@@ -228,7 +237,7 @@ def read_participant(path: PathLike) -> ParticipantData:
                 practice=sorted((_read_trial(g, path=path) for g in f.get(PRACTICE_GROUP, {}).values()),
                                 key=lambda t: t.trial_index),
                 practice_aborted=_read_attempts(f, PRACTICE_ABORTED, path), practice_plan=read_practice_plan(f),
-                info=read_participant_info(f))
+                info=read_participant_info(f), tuning=read_recommendation(f))
         except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
             raise StorageError(f"{path}: damaged ({_one_line(exc)})") from None
 

@@ -450,18 +450,18 @@ def write_participant(path: PathLike, *, participant: str, loaded_protocol: Any,
                       trials: list[tuple[TrialRecord, dict[str, QuestionnaireResult]]],
                       events: Optional[list[Event]] = None, compression: Optional[str] = "lzf",
                       compression_level: Optional[int] = None, overwrite: bool = False, practice_plan=None,
-                      practice: Optional[list[TrialRecord]] = None, participant_info=None) -> None:
+                      practice: Optional[list[TrialRecord]] = None, participant_info=None,
+                      recommendation: Optional[dict[str, Any]] = None) -> None:
     """Write a whole participant (root, schedule and all trials) in one atomic write.
 
     Used by the study simulator.  Trials are stored in the given order with the
     rules of :func:`commit_trial`.  Refuses to replace an existing file unless
     ``overwrite=True`` (then the old file is replaced atomically).  ``practice_plan``,
     ``practice`` (its practice trials) and ``participant_info`` as in
-    :func:`create_participant_file` and :func:`~softnash_study.storage.procedure.commit_practice`.
+    :func:`create_participant_file` and :func:`~softnash_study.storage.procedure.commit_practice`;
+    ``recommendation`` the adaptive protocol's ``/tuning`` (:mod:`~softnash_study.storage.tuning`).
     """
-    from softnash_study.storage.procedure import (
-        check_participant_info, check_practice_plan, store_practice, write_procedure,
-    )
+    from softnash_study.storage.procedure import check_participant_info, check_practice_plan, store_practice, write_procedure
 
     path = Path(path)
     schedule = _check_common(participant=participant, loaded_protocol=loaded_protocol, schedule_trials=schedule_trials,
@@ -478,6 +478,8 @@ def write_participant(path: PathLike, *, participant: str, loaded_protocol: Any,
     evs = _check_events(events or [])
     plan, info = check_practice_plan(practice_plan), check_participant_info(participant_info)
     practice_arrays = [(rec, _check_record(rec)) for rec in practice or []]
+    from softnash_study.storage.tuning import check_recommendation, write_recommendation
+    tuned = check_recommendation(recommendation) if recommendation is not None else None
 
     def fill(f: h5py.File) -> None:
         _write_root(f, participant=participant, loaded_protocol=loaded_protocol, schedule=schedule,
@@ -488,6 +490,8 @@ def write_participant(path: PathLike, *, participant: str, loaded_protocol: Any,
         write_procedure(f, practice_plan=plan, participant_info=info)
         for rec, arrays in practice_arrays:
             store_practice(f, rec, arrays, {}, filters=filters, path=path)
+        if tuned is not None:
+            write_recommendation(f, tuned, path=path)
         _append_events(f, evs)
 
     _write_new(path, fill, overwrite=overwrite)

@@ -157,3 +157,14 @@ def recommend(tuning: Tuning, participant: str, taus: Sequence[float], costs: Se
     argmins = grid[sub][np.argmin(draws, axis=0)]
     lo, hi = np.quantile(argmins, [0.025, 0.975])
     return Recommendation(float(grid[i]), float(mu + sd * m[i]), float(sd * s[i]), float(lo), float(hi))
+
+
+def posterior(tuning: Tuning, participant: str, taus: Sequence[float], costs: Sequence[float]):
+    """The GP posterior of the objective J on the tau grid: (grid, mean of J, SD of J) (the figures)."""
+    _check_history(taus, costs)
+    if len(taus) < 2:
+        raise InputError(f"tuning history: a posterior needs at least 2 trials, got {len(taus)}")
+    gp, mu, sd = _fit(tuning, participant, taus, costs)
+    grid = tau_grid(tuning)
+    m, s = gp.predict(_unit(tuning, grid)[:, None], return_std=True)
+    return grid, mu + sd * m, sd * s
