@@ -32,6 +32,7 @@ def simulate(
     from rich.table import Table
 
     from softnash_study.config.protocol import load_protocol
+    from softnash_study.config.tuning import schedule_mode_names
     from softnash_study.simulator.study import simulate_study, summary_by_mode
 
     lp = load_protocol(protocol)
@@ -53,7 +54,7 @@ def simulate(
     for c in ("mode", "tau", "trials", "RMS mm", "conflict J", "NFI", "BalancedScore"):
         t.add_column(c, justify="right")
     f = lambda x, d: "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{d}f}"  # noqa: E731
-    for row in summary_by_mode(res.trials, lp.protocol.mode_names):
+    for row in summary_by_mode(res.trials, schedule_mode_names(lp.protocol)):
         t.add_row(row["mode"], f(row["tau"], 0), str(row["n"]), f(row["rms_mm"], 2), f(row["conflict_J"], 3),
                   f(row["nfi"], 4), f(row["balanced_score"], 3))
     Console(width=120).print(t)

@@ -40,7 +40,8 @@ class TunedParticipant:
 
     participant: str
     choices: list = field(default_factory=list)  #: optimiser.Choice per trial
-    rows: list = field(default_factory=list)  #: {rms_mm, conflict_J, nfi, assist_Ns} per trial
+    rows: list = field(default_factory=list)  #: {rms_mm, conflict_J, nfi, assist_Ns} (and ratings) per trial
+    records: list = field(default_factory=list)  #: the TrialRecord of every trial (with ``keep_records``)
     recommendation: Optional[optimiser.Recommendation] = None
 
     @property
@@ -54,8 +55,12 @@ def tau_protocol(protocol: Protocol, taus: Sequence[float]) -> Protocol:
     return protocol.model_copy(update={"modes": modes})
 
 
-def simulate_taus(protocol: Protocol, jobs: Sequence[TauJob]) -> list[dict]:
-    """The per-trial metrics of every job, simulated as one batch (the loop's own sums, docs/metrics.md)."""
+def simulate_taus(protocol: Protocol, jobs: Sequence[TauJob], *, records: Optional[list] = None,
+                  dtype=np.float32) -> list[dict]:
+    """The per-trial metrics of every job, simulated as one batch (the loop's own sums, docs/metrics.md).
+
+    ``records``, if given, receives the jobs' TrialRecords (mode ``TAU_<i>``, tau the job's).
+    """
     if not jobs:
         return []
     taus = sorted({float(j.tau) for j in jobs})
@@ -64,7 +69,9 @@ def simulate_taus(protocol: Protocol, jobs: Sequence[TauJob]) -> list[dict]:
                        trial_index=j.trial_index, mode=f"TAU_{taus.index(float(j.tau))}", trial_seed=int(j.trial_seed))
              for j in jobs]
     rows: list[dict] = []
-    simulate_batch(variant, specs, summaries=rows)
+    out = simulate_batch(variant, specs, summaries=rows, dtype=dtype)
+    if records is not None:
+        records.extend(out)
     return rows
 
 
@@ -76,21 +83,29 @@ def check_metrics_only(tuning: Tuning) -> None:
 
 
 def tune_simulated(protocol: Protocol, tuning: Tuning, participants: Sequence[str], trial_seed: Callable[[str, int], int],
-                   *, choose: Optional[Callable] = None) -> list[TunedParticipant]:
+                   *, choose: Optional[Callable] = None, ratings: Optional[Callable[[str, int], dict]] = None,
+                   keep_records: bool = False) -> list[TunedParticipant]:
     """Run ``tuning.tuning_trials`` trials per participant, each tau chosen from that participant's history.
 
     ``choose(tuning, participant, taus, costs) -> Choice`` defaults to the Bayesian optimiser;
-    ``trial_seed(participant, k)`` gives the target seed of tuning trial k (0-based).
+    ``trial_seed(participant, k)`` gives the target seed of tuning trial k (0-based);
+    ``ratings(participant, k)`` the questionnaire scores of that trial ({name: score}; scripted
+    answers), without which the objective may use the metrics only.  ``keep_records`` keeps
+    every trial's TrialRecord in ``TunedParticipant.records``.
     """
-    check_metrics_only(tuning)
+    if ratings is None:
+        check_metrics_only(tuning)
     choose = choose or optimiser.choose_next
     runs = [TunedParticipant(p) for p in participants]
     for k in range(tuning.tuning_trials):
         for run in runs:
             run.choices.append(choose(tuning, run.participant, run.taus, list(objective.costs(tuning, run.rows))))
         jobs = [TauJob(r.participant, r.choices[-1].tau, trial_seed(r.participant, k), k + 1) for r in runs]
-        for run, row in zip(runs, simulate_taus(protocol, jobs)):
-            run.rows.append(row)
+        recs: list = []
+        for i, (run, row) in enumerate(zip(runs, simulate_taus(protocol, jobs, records=recs if keep_records else None))):
+            run.rows.append({**row, **(ratings(run.participant, k) if ratings is not None else {})})
+            if keep_records:
+                run.records.append(recs[i])
     for run in runs:
         run.recommendation = optimiser.recommend(tuning, run.participant, run.taus, list(objective.costs(tuning, run.rows)))
     return runs

@@ -208,9 +208,6 @@ def simulate_study(loaded: LoadedProtocol, *, participants: int, data_dir: Path,
     ``workers=0`` chooses ``min(cpu count, number of batches)``.  Existing files are
     never overwritten: the call refuses up front if any target file exists.
     """
-    from softnash_study.tuning import refuse_adaptive
-
-    refuse_adaptive(loaded.protocol, loaded.path, "simulate")
     if participants < 1:
         raise InputError(f"--participants: must be >= 1, got {participants}")
     if workers < 0:
@@ -219,6 +216,11 @@ def simulate_study(loaded: LoadedProtocol, *, participants: int, data_dir: Path,
         raise InputError(f"--compression: must be none, lzf or gzip, got {compression!r}")
     if batch_trials < 1:
         raise InputError(f"batch_trials: must be >= 1, got {batch_trials}")
+    tuning = loaded.protocol.tuning
+    if tuning is not None and tuning.ratings and answers_path is None:
+        from softnash_study.simulator.adaptive_study import ratings_refusal
+
+        raise ratings_refusal(tuning.ratings)
     s, rows, source = _plan(loaded, participants, seed, schedule_path)
     data_dir = Path(data_dir)
     existing = [str(data_dir / f"{r.id}.h5") for r in rows if (data_dir / f"{r.id}.h5").exists()]
@@ -236,6 +238,9 @@ def simulate_study(loaded: LoadedProtocol, *, participants: int, data_dir: Path,
     except OSError as exc:
         raise InputError(f"--data: cannot create the folder {data_dir} ({exc.strerror or exc})") from None
     meta = {"design": s.design, "schedule_seed": int(s.seed), "schedule_file": source, "pilot": False}
+    if loaded.protocol.tuning is not None:
+        return _simulate_adaptive(loaded, rows, data_dir=data_dir, meta=meta, answers_path=answers_path, dtype=dtype,
+                                  compression=compression, on_progress=on_progress)
     n_modes = len(loaded.protocol.modes)
     groups = _group(rows, n_modes, batch_trials)
     from softnash_study.config.procedure import practice_samples
@@ -281,6 +286,31 @@ def simulate_study(loaded: LoadedProtocol, *, participants: int, data_dir: Path,
                           schedule_meta=meta, batches=timings)
 
 
+def _simulate_adaptive(loaded, rows, *, data_dir, meta, answers_path, dtype, compression, on_progress) -> SimStudyResult:
+    """An adaptive protocol (simulator/adaptive_study.py): trials in sequence, participants in one batch per trial."""
+    from softnash_study.simulator.adaptive_study import simulate_adaptive
+
+    answers = None
+    if answers_path is not None:
+        from softnash_study.questionnaires import ScriptedAnswers, load_questionnaires
+
+        qs = load_questionnaires(loaded.protocol.questionnaires,
+                                 base_dir=Path(loaded.path).resolve().parent if loaded.path else Path("."))
+        answers = ScriptedAnswers.load(answers_path, qs)
+    if loaded.protocol.familiarization is not None:
+        raise InputError("familiarization: the practice trials of an adaptive protocol are not simulated; "
+                         "remove the familiarization block to simulate it")
+    total = sum(len(r.trials) for r in rows) * loaded.protocol.trial.n_samples
+    t0 = time.perf_counter()
+    trials, timing = simulate_adaptive(loaded, rows, data_dir=data_dir, meta=meta, answers=answers, dtype=dtype,
+                                       compression=compression)
+    if on_progress:
+        on_progress(total, total)
+    trials.sort(key=lambda d: (d["participant"], d["trial"]))
+    return SimStudyResult(files=[data_dir / f"{r.id}.h5" for r in rows], trials=trials, steps=total,
+                          wall_s=time.perf_counter() - t0, schedule_meta=meta, batches=[timing])
+
+
 def summary_by_mode(trials: list[dict], mode_order: list[str]) -> list[dict]:
     """Mean RMS, conflict, NFI and BalancedScore per mode (BalancedScore normalised over all trials given)."""
     from softnash_study.analysis.metrics import balanced_scores
@@ -294,7 +324,8 @@ def summary_by_mode(trials: list[dict], mode_order: list[str]) -> list[dict]:
         if not idx:
             continue
         nfi = np.array([trials[i]["nfi"] for i in idx])
-        out.append({"mode": m, "tau": trials[idx[0]]["tau"], "n": len(idx), "rms_mm": float(rms[idx].mean()),
+        taus = {float(trials[i]["tau"]) for i in idx}
+        out.append({"mode": m, "tau": taus.pop() if len(taus) == 1 else math.nan, "n": len(idx), "rms_mm": float(rms[idx].mean()),
                     "conflict_J": float(conf[idx].mean()),
                     "nfi": float(np.nanmean(nfi)) if np.isfinite(nfi).any() else math.nan,
                     "balanced_score": float(bs[idx].mean())})

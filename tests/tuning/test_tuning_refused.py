@@ -1,4 +1,4 @@
-"""Until sessions run the tuning block, run and simulate refuse an adaptive protocol (one line, exit 2)."""
+"""Until sessions run the tuning block, run refuses an adaptive protocol (one line, exit 2); simulate runs it."""
 
 from __future__ import annotations
 
@@ -12,8 +12,7 @@ from softnash_study.cli import app
 ADAPTIVE = Path(__file__).resolve().parents[2] / "protocols" / "softnash-adaptive.yaml"
 
 
-@pytest.mark.parametrize("argv", [["run", str(ADAPTIVE), "--participant", "P01", "--device", "sim", "--no-display"],
-                                  ["simulate", str(ADAPTIVE), "--participants", "1"]])
+@pytest.mark.parametrize("argv", [["run", str(ADAPTIVE), "--participant", "P01", "--device", "sim", "--no-display"]])
 def test_adaptive_protocol_is_refused_and_nothing_is_written(tmp_path, argv):
     result = CliRunner().invoke(app, argv + ["--data", str(tmp_path / "data")])
     assert result.exit_code == 2, result.output
