@@ -157,6 +157,13 @@ def analyze_table(table: StudyTable, *, reference: str = DEFAULT_REFERENCE, leve
     require_analysis_extra()
     df = table_frame(table)
     notes = list(table.notes)
+    if table.adaptive:
+        from softnash_study.config.tuning import TUNE_MODE
+
+        n_tune = int((df["mode"] == TUNE_MODE).sum())
+        df = df[df["mode"] != TUNE_MODE]
+        notes.append(f"adaptive protocol: the {n_tune} tuning trials are left out of the mode statistics, which "
+                     "compare the comparison trials (RECOMMENDED: each participant's recommended tau)")
     modes = ordered_modes(table, set(df["mode"]))
     if reference not in modes:
         notes.append(f"reference mode {reference} is not in the data; mixed-model contrasts are not computed")
@@ -197,6 +204,24 @@ def write_figures(stats: dict, table: StudyTable, out: Path, *, input_set: set[P
         if any(made):
             figs[metric] = [f for f in made if f is not None]
     return figs
+
+
+def _adaptive(stats: dict, table: StudyTable, out: Path, figs: dict, input_set: set[Path]) -> list[str]:
+    """An adaptive study: stats["tuning"], the two tuning figures (into ``figs["tuning"]``); the report lines."""
+    from softnash_study.analysis.adaptive import adaptive_block, plot_posteriors, plot_tau_by_trial, report_lines
+
+    block = adaptive_block(table.files)
+    if block is None:
+        return []
+    for stem in ("fig_tuning_tau_by_trial", "fig_tuning_posterior"):
+        for ext in ("pdf", "svg", "png"):
+            if (out / f"{stem}.{ext}").resolve() in input_set:
+                raise InputError(f"--out: {out / f'{stem}.{ext}'} is an input data file; refusing to overwrite it")
+    tag = _simulated_tag(stats)
+    made = [plot_tau_by_trial(block, out, simulated=tag), plot_posteriors(block, out, simulated=tag)]
+    figs["tuning"] = [f for f in made if f is not None]
+    stats["tuning"] = _clean(block)
+    return report_lines(block)
 
 
 # --------------------------------------------------------------------------- entry point
@@ -243,11 +268,12 @@ def analyze(data: Sequence[Path | str], *, out_dir: Path | str, include_incomple
             raise InputError(f"--out: {p} is an input data file; refusing to overwrite it")
     out.mkdir(parents=True, exist_ok=True)
     figs = write_figures(stats, table, out, input_set=input_set)
+    extra_report = _adaptive(stats, table, out, figs, input_set) if table.adaptive else []
     stats["figures"] = {m: [n for f in fs for n in f.files] for m, fs in figs.items()}
     title = ", ".join(stats["data"]["study"]) or "a softnash study"
     atomic_write_text(paths["stats.json"], json.dumps(stats, indent=2, allow_nan=False) + "\n")
     atomic_write_text(paths["figures.md"], figures_markdown(figs, title=title))
-    atomic_write_text(paths["report.md"], format_report(stats, {m: [f"{f.stem}.png" for f in fs]
-                                                                for m, fs in figs.items()}))
+    report = format_report(stats, {m: [f"{f.stem}.png" for f in fs] for m, fs in figs.items()})
+    atomic_write_text(paths["report.md"], report + ("\n" + "\n".join(extra_report) if extra_report else ""))
     figure_paths = [out / n for names in stats["figures"].values() for n in names]
     return AnalysisResult(out, paths["stats.json"], paths["report.md"], figure_paths, stats, table.skipped)

@@ -168,6 +168,6 @@ def figures_markdown(figs: Mapping[str, list[Figure]], *, title: str) -> str:
     lines = [f"# Figures: {title}", ""]
     for metric, items in figs.items():
         for f in items:
-            lines += [f"## {f.stem}", "", f"![{NAMES[metric]}]({f.stem}.png)", "",
+            lines += [f"## {f.stem}", "", f"![{NAMES.get(metric, metric)}]({f.stem}.png)", "",
                       f"Files: {', '.join(f'`{x}`' for x in f.files)}.", "", f.caption, ""]
     return "\n".join(lines)

@@ -22,6 +22,7 @@ import numpy as np
 from softnash_study import __version__
 from softnash_study.analysis.exclusions import trial_exclusions
 from softnash_study.analysis.metrics import METRIC_FIELDS, balanced_scores, trial_metrics
+from softnash_study.config.tuning import RECOMMENDED_MODE, TUNE_MODE
 from softnash_study.errors import InputError, SoftNashError, StorageError
 
 #: the first columns of the trial CSV, in order (DESIGN.md contract)
@@ -29,6 +30,9 @@ BASE_COLUMNS = ["participant", "trial", "mode", "tau", "complete", "rms_mm", "co
                 "balanced_score", "soas", "tlx"]
 #: the last columns, after the questionnaire items (``protocol_sha256`` only with ``allow_mixed``)
 TAIL_COLUMNS = ["scripted", "simulated", "device", "seed"]
+#: appended last for a study of an adaptive protocol (docs/data-format.md, docs/tuning.md); empty for TUNE-less rows
+TUNING_COLUMNS = ["tuning_index", "tuning_method", "tuning_acquisition", "tuning_posterior_mean",
+                  "tuning_posterior_sd", "recommended_tau"]
 
 
 class Skipped(NamedTuple):
@@ -64,6 +68,7 @@ class StudyTable:
     simulated_participants: list[str] = field(default_factory=list)
     include_practice: bool = False  #: practice rows (column ``practice``) were read
     info_columns: list[str] = field(default_factory=list)  #: ``info_<field>`` columns (``with_info``)
+    adaptive: bool = False  #: a file holds tuning trials: the :data:`TUNING_COLUMNS` are appended
 
     @property
     def participants(self) -> list[str]:
@@ -78,7 +83,8 @@ class StudyTable:
         extra = [q for q in self.questionnaires if q not in ("soas", "tlx")]
         return BASE_COLUMNS + extra + self.item_columns + TAIL_COLUMNS + (
             ["protocol_sha256"] if self.allow_mixed else []) + (
-            ["practice"] if self.include_practice else []) + self.info_columns
+            ["practice"] if self.include_practice else []) + self.info_columns + (
+            TUNING_COLUMNS if self.adaptive else [])
 
     def normalisation_text(self) -> str:
         """One sentence: over which trials BalancedScore was min-max normalised."""
@@ -234,6 +240,7 @@ class _Collector:
         self.participants_seen: dict[str, str] = {}
         self.exclusions: list[dict[str, Any]] = []
         self.simulated: list[str] = []
+        self.adaptive = False
 
     def add_file_facts(self, path: Path, pdata) -> None:
         sha = str(pdata.protocol_sha256 or "")
@@ -283,6 +290,13 @@ def _trial_row(pid: str, trial, m, pdata, *, sha: str, device: str, path: Path) 
             "scripted": None, "file": str(path), "practice": False}
 
 
+def _tuning_cells(trial, pdata) -> dict[str, Any]:
+    """The adaptive protocol's columns of one trial (storage/tuning.py): the choice, and the participant's recommendation."""
+    cells = {k: _scalar(trial.attrs.get(k)) for k in TUNING_COLUMNS[:-1]}
+    cells["recommended_tau"] = (pdata.tuning or {}).get("recommended_tau")
+    return cells
+
+
 def _read_file(c: _Collector, path: Path, *, include_incomplete: bool, exclude_fades: bool, on_samples,
                include_practice: bool = False, with_info: bool = False) -> None:
     """Add one participant file's trials to ``c`` (or record why it is skipped)."""
@@ -319,6 +333,9 @@ def _read_file(c: _Collector, path: Path, *, include_incomplete: bool, exclude_f
             c.skipped.append(Skipped(where, _one_line(exc)))
             continue
         row = {**_trial_row(pid, trial, m, pdata, sha=sha, device=device, path=path), "practice": practice, **info}
+        if pdata.adaptive:
+            row.update(_tuning_cells(trial, pdata))
+            c.adaptive = True
         c.add_questionnaires(row, trial)
         if m.n_nonfinite:
             c.notes.append(f"{where}: {m.n_nonfinite} samples with non-finite values left out of the metrics")
@@ -383,6 +400,9 @@ def load_study(data: Sequence[Path | str], *, include_incomplete: bool = False, 
             order.append(r["mode"])
         kind.setdefault(r["mode"], r["kind"])
         tau.setdefault(r["mode"], r["tau"])
+    for m in (TUNE_MODE, RECOMMENDED_MODE):  # an adaptive study's: a tau per trial or per participant, not per mode
+        if m in tau:
+            tau[m] = float("nan")
     return StudyTable(rows=c.rows, item_columns=c.item_columns, questionnaires=c.qnames, mode_order=order,
                       mode_kind=kind, mode_tau=tau, item_reverse=c.item_reverse, item_scale=c.item_scale,
                       item_owner=c.item_owner, files=c.read_ok, skipped=c.skipped,
@@ -390,4 +410,4 @@ def load_study(data: Sequence[Path | str], *, include_incomplete: bool = False, 
                       study_names=c.studies, include_incomplete=include_incomplete, exclude_fades=exclude_fades,
                       notes=c.notes, exclusions=c.exclusions, allow_mixed=allow_mixed,
                       simulated_participants=sorted(c.simulated), include_practice=include_practice,
-                      info_columns=info_columns(c.rows))
+                      info_columns=info_columns(c.rows), adaptive=c.adaptive)
