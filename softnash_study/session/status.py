@@ -38,6 +38,10 @@ class ParticipantStatus:
     started: bool = True  # False: no file yet (planned by a schedule, or starting now)
     problem: str = ""
     events: list[str] = field(default_factory=list)
+    #: adaptive protocol: the stored recommendation ``/tuning`` (None: none yet, not adaptive, or blind)
+    recommended_tau: Optional[float] = None
+    recommended_range: Optional[list[float]] = None  #: 95 % range of the optimum over posterior samples
+    tuning_done: Optional[int] = None  #: adaptive protocol: complete tuning trials so far
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -92,6 +96,7 @@ def participant_status(path: Path) -> ParticipantStatus:
         nxt = "nothing: finished"
     else:
         nxt = "finish (all trials done; the experimenter may still repeat one)"
+    tuning = {} if blind or not data.tuning else data.tuning  # blind: no tau at all
     times = [str(data.attrs.get("modified", data.attrs.get("created", "")))] + [e.time for e in data.events]
     kinds = [e.kind for e in data.events]
     return ParticipantStatus(
@@ -99,6 +104,9 @@ def participant_status(path: Path) -> ParticipantStatus:
         skipped=st.skipped, incomplete=incomplete, left=left, next=nxt, finished=st.closed,
         last_activity=max(t for t in times if t) if any(times) else "", repeats=kinds.count("repeat"),
         skips=kinds.count("skip"), undone_skips=kinds.count("unskip"), running=running_by(path), blind=blind,
+        recommended_tau=tuning.get("recommended_tau"),
+        recommended_range=[tuning["tau_low"], tuning["tau_high"]] if "tau_low" in tuning else None,
+        tuning_done=sum(1 for t in data.trials if t.mode == "TUNE" and t.complete) if data.adaptive else None,
         events=[f"{e.time} {e.kind}" + (f" trial {e.trial_index}" if e.trial_index else "") + (f": {e.text}" if e.text else "")
                 for e in data.events])
 

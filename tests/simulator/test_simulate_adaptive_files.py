@@ -194,3 +194,26 @@ def test_scripted_ratings_enter_the_objective_and_the_stored_history(tmp_path):
         assert t.tau == again.tau
     rec = optimiser.recommend(tuning, d.participant, taus, list(objective.costs(tuning, rows)))
     assert d.tuning["recommended_tau"] == rec.tau
+
+
+def test_status_shows_the_recommendation_but_not_for_a_blind_file(study, tmp_path):
+    import shutil
+
+    import h5py
+
+    from softnash_study.session.status import participant_status
+
+    _, data = study
+    src = sorted(data.glob("*.h5"))[0]
+    d = storage.read_participant(src)
+    st = participant_status(src)
+    assert st.recommended_tau == d.tuning["recommended_tau"] and st.tuning_done == 4
+    assert st.recommended_range == [d.tuning["tau_low"], d.tuning["tau_high"]]
+    result = CliRunner().invoke(app, ["status", str(data)])
+    assert result.exit_code == 0 and "recommended tau" in result.output
+    blind = tmp_path / src.name
+    shutil.copy(src, blind)
+    with h5py.File(blind, "r+") as f:  # as a blind session records it
+        f.attrs["blind"] = True
+    st = participant_status(blind)
+    assert st.recommended_tau is None and st.recommended_range is None and st.tuning_done == 4
