@@ -38,7 +38,13 @@ def validate(protocol: ProtocolArg) -> None:
     for line in procedure_lines(p):
         typer.echo(line)
     typer.echo(f"  sha256         {lp.sha256}")
-    typer.echo("  planned session, one trial per mode:")
+    if p.tuning is not None:
+        t = p.tuning
+        typer.echo(f"  tuning         {t.tuning_trials} trials of tau in [{t.parameter.range[0]:g}, {t.parameter.range[1]:g}]"
+                   f"{' (log scale)' if t.parameter.log_scale else ''}, then {t.comparison_trials} x "
+                   f"{t.comparison_mode} and {t.comparison_trials} x RECOMMENDED, counterbalanced")
+    typer.echo("  planned session, " + ("the tuning and comparison trials:" if p.tuning is not None
+                                         else "one trial per mode:"))
     for line in session_duration(p, questionnaire_items={q.name: q.n_items for q in qs}).lines():
         typer.echo("  " + line)
     for m in gains.modes:

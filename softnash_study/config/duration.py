@@ -86,7 +86,7 @@ def session_duration(protocol, *, n_trials: Optional[int] = None, questionnaire_
                      paced: bool = True) -> SessionDuration:
     """The planned length of a session of ``protocol`` (see the module docstring).
 
-    ``n_trials`` defaults to one trial per mode.  ``t_q`` is ``questionnaire_s`` when given
+    ``n_trials`` defaults to one trial per mode (an adaptive protocol: its tuning and comparison trials).  ``t_q`` is ``questionnaire_s`` when given
     (``run`` passes the answering times already in the participant's file), else estimated
     from ``questionnaire_items``, each questionnaire's number of items.
     ``familiarization=False`` (``--skip-familiarization``, or a resume past it) and
@@ -94,6 +94,10 @@ def session_duration(protocol, *, n_trials: Optional[int] = None, questionnaire_
     (a scripted run as fast as possible) has no countdowns and no breaks.
     """
     p = protocol
+    if n_trials is None and getattr(p, "tuning", None) is not None:  # adaptive: the tuning and comparison trials
+        from softnash_study.config.tuning import adaptive_order
+
+        n_trials = len(adaptive_order(p.tuning, 0))
     n = len(p.modes) if n_trials is None else int(n_trials)
     if questionnaire_s is None and questionnaire_items is None:
         raise InputError("session_duration needs questionnaire_items or questionnaire_s")

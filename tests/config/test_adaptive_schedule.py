@@ -48,3 +48,12 @@ def test_a_mode_named_like_the_adaptive_trials_is_refused():
     text = ADAPTIVE.read_text().replace("{name: NASH_2, kind: softnash, tau: 2}", "{name: TUNE, kind: softnash, tau: 2}")
     with pytest.raises(SoftNashError, match="TUNE is the name of the adaptive trials"):
         parse_protocol(text)
+
+
+def test_the_planned_length_counts_the_tuning_and_comparison_trials():
+    from softnash_study.config.duration import session_duration
+
+    p = load_protocol(ADAPTIVE).protocol
+    d = session_duration(p, questionnaire_items={})
+    assert d.n_trials == p.tuning.tuning_trials + 2 * p.tuning.comparison_trials == len(adaptive_order(p.tuning, 1))
+    assert d.trials_s == d.n_trials * (p.trial.countdown_s + p.trial.duration_s)
