@@ -32,7 +32,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as in dask workers: no BLA
 from softnash_study.analysis.planned import planned_contrasts, study_tests  # noqa: E402
 from softnash_study.config.protocol import load_protocol  # noqa: E402
 from softnash_study.config.schedule import make_schedule  # noqa: E402
-from softnash_study.simulator.batch import TrialSpec, participant_seed  # noqa: E402
+from softnash_study.simulator.batch import TrialSpec  # noqa: E402
+from softnash_study.simulator.participant import participant_seed  # noqa: E402
 from softnash_study.simulator.fastpath import simulate_metrics  # noqa: E402
 from softnash_study.simulator.power import _gains, run_chunk, simulate_study_metrics  # noqa: E402
 from softnash_study.simulator.study import simulate_study  # noqa: E402

@@ -25,7 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from softnash_study.config.protocol import LoadedProtocol, load_protocol, parse_protocol  # noqa: E402
-from softnash_study.simulator.batch import TrialSpec, participant_seed, simulate_batch  # noqa: E402
+from softnash_study.simulator.batch import TrialSpec, simulate_batch  # noqa: E402
+from softnash_study.simulator.participant import participant_seed  # noqa: E402
 from softnash_study.simulator.study import simulate_study, summary_by_mode  # noqa: E402
 
 

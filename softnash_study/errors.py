@@ -50,6 +50,10 @@ class DeviceError(SoftNashError, OSError):
     exit_code = 4
 
 
+class BackendUnavailable(DeviceError):
+    """A registered device backend whose module or class cannot be loaded (a missing extra, a broken install)."""
+
+
 class ForcesOff(DeviceError):
     """The device turned its forces off by itself (its watchdog, force button, velocity threshold, a USB
     drop); ``cause`` names why.  The trial that sees it ends as incomplete; the device stays open, and

@@ -50,7 +50,8 @@ class Plan:
 
 def make_plan(loaded: LoadedProtocol, *, studies: int, participants: int, seed: int) -> Plan:
     from softnash_study.config.schedule import make_schedule
-    from softnash_study.simulator.batch import TrialSpec, participant_seed
+    from softnash_study.simulator.batch import TrialSpec
+    from softnash_study.simulator.participant import participant_seed
 
     if studies < 1:
         raise InputError(f"--studies: must be >= 1, got {studies}")

@@ -15,9 +15,13 @@ from typing import Literal, Optional
 from pydantic import Field
 
 from softnash_study.config.protocol_base import _Model
+from softnash_study.devices.factory import BACKEND_NAMES
+
+#: ``device.backend``: one of the registered backends (:data:`~softnash_study.devices.factory.BACKENDS`)
+BackendName = Literal[BACKEND_NAMES]  # type: ignore[valid-type]
 
 
-class SimDevice(_Model):
+class SimSettings(_Model):
     """The simulated stylus: the stylus model's physics plus optional mismatch and sensor effects."""
 
     mass_scale: float = Field(1.0, gt=0, description="True mass / modelled mass (model mismatch).")
@@ -28,7 +32,7 @@ class SimDevice(_Model):
     quantization_m: float = Field(0.0, ge=0, description="Encoder quantisation step of the position reading, m (0: none).")
 
 
-class Omega6Device(_Model):
+class Omega6Settings(_Model):
     index: Optional[int] = Field(None, ge=0, description="Device index (dhdOpenID); null opens the first device.")
     gravity_compensation: bool = True
     watchdog_ms: Optional[int] = Field(
@@ -45,11 +49,11 @@ STATUS_PERIOD_S = 0.05
 CALIBRATION_TIMEOUT_S = 120.0
 
 
-class Device(_Model):
-    backend: Literal["sim", "omega6", "mouse"] = "sim"
+class DeviceSettings(_Model):
+    backend: BackendName = "sim"
     velocity_window_ms: Optional[int] = Field(None, ge=1, le=200, description="Window of the SDK's velocity estimator (dhdConfigLinearVelocity), ms; the simulator uses the same (null: the SDK's default, 20).")
-    sim: SimDevice = SimDevice()
-    omega6: Omega6Device = Omega6Device()
+    sim: SimSettings = SimSettings()
+    omega6: Omega6Settings = Omega6Settings()
 
     @property
     def velocity_window(self) -> int:

@@ -28,7 +28,7 @@ import numpy as np
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from softnash_study.config.contrasts import Analysis, check_against_modes
-from softnash_study.config.device import Device, Omega6Device, SimDevice  # noqa: F401  (re-exported)
+from softnash_study.config.device import DeviceSettings, Omega6Settings, SimSettings  # noqa: F401  (re-exported)
 from softnash_study.config.lsl import Lsl
 from softnash_study.config.participant_info import ParticipantInfoForm
 from softnash_study.config.procedure import Breaks, Familiarization, check_practice_modes
@@ -36,13 +36,8 @@ from softnash_study.config.protocol_base import Range, _Model, _ordered_range
 from softnash_study.config.start import GoToStart
 from softnash_study.config.tuning import Tuning
 from softnash_study.config.yamlio import format_validation_error, parse_yaml, read_text_file
+from softnash_study.devices.factory import BACKENDS
 from softnash_study.errors import ProtocolError
-
-#: The Omega.6's continuous translational force (Force Dimension data sheet: 12.0 N).
-OMEGA6_MAX_FORCE_N = 12.0
-#: Force bound of the simulator and the mouse backend (they have no physical limit;
-#: the Omega.6's is used so that a protocol piloted on them is valid on the device).
-DEVICE_FORCE_LIMIT_N = {"sim": OMEGA6_MAX_FORCE_N, "omega6": OMEGA6_MAX_FORCE_N, "mouse": OMEGA6_MAX_FORCE_N}
 
 MODE_NAME = re.compile(r"^[A-Z][A-Z0-9_]*$")
 QUESTIONNAIRE_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -383,7 +378,7 @@ class Protocol(_Model):
     schema_version: Literal[1] = 1
     study: Study
     trial: Trial
-    device: Device = Device()
+    device: DeviceSettings = DeviceSettings()
     stylus: Stylus
     controller: Controller
     modes: list[Mode] = Field(min_length=1)
@@ -405,7 +400,7 @@ class Protocol(_Model):
         for j, name in enumerate(names):
             if name in names[:j]:
                 raise ValueError(f"modes[{j}].name: must be unique (also modes[{names.index(name)}].name)")
-        limit = DEVICE_FORCE_LIMIT_N[self.device.backend]
+        limit = BACKENDS[self.device.backend].max_force_N
         if self.safety.max_force_N > limit:
             raise ValueError(
                 f"safety.max_force_N must not exceed the {self.device.backend} limit of {limit} N, got {self.safety.max_force_N}"

@@ -11,31 +11,25 @@ bookkeeping.  Backends implement four small private methods::
 
 In the 1 kHz path, :meth:`read` and :meth:`send_force` are explicit calls that
 fill caller-owned arrays and allocate nothing.  Backends are chosen by name and
-imported lazily (:func:`open_device`), so no vendor SDK is loaded unless chosen.
+imported lazily through the one registry (:mod:`softnash_study.devices.factory`), so
+no vendor SDK is loaded unless chosen; each builds itself from a protocol
+(:meth:`Device.from_protocol`).
 """
 
 from __future__ import annotations
 
 import contextlib
-import importlib
 import math
 import time
 import warnings
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
+from softnash_study.devices.factory import device_class  # noqa: F401  (the session's import until it uses make_device)
 from softnash_study.errors import DeviceError, InputError
-
-#: backend name -> "module:class", imported only when chosen
-BACKENDS: dict[str, str] = {
-    "sim": "softnash_study.devices.sim:SimDevice",
-    "omega6": "softnash_study.devices.omega:Omega6Device",
-    "mouse": "softnash_study.devices.mouse:MouseDevice",
-}
-
 
 @dataclass
 class DeviceInfo:
@@ -82,6 +76,15 @@ class Device(ABC):
         self.has_orientation = False
         self.orientation = np.zeros(3)
         self.button = 0
+
+    @classmethod
+    def from_protocol(cls, protocol: Any = None, *, participant: Optional[str] = None, display: Any = None,
+                      max_force_N: Optional[float] = None, opening: Optional["OpenPolicy"] = None) -> "Device":
+        """An unopened device configured from ``protocol``: its ``safety.max_force_N`` unless ``max_force_N``
+        is given, and its ``device.<backend>`` block.  ``participant``, ``display`` and ``opening`` serve the
+        backends that need them (the simulated participant, the mouse window, the Omega.6's watchdog and
+        calibration); others ignore them."""
+        return cls(max_force_N=force_bound(protocol, max_force_N))
 
     # ----------------------------------------------------------------- lifecycle
     def open(self) -> "Device":
@@ -200,16 +203,24 @@ class Device(ABC):
     def _write(self, force: np.ndarray) -> None: ...
 
 
-def device_class(name: str) -> type[Device]:
-    """Import and return the backend class registered under ``name``."""
-    try:
-        target = BACKENDS[name]
-    except KeyError:
-        raise InputError(f"--device: unknown backend {name!r}, choose one of {', '.join(BACKENDS)}") from None
-    mod, _, cls = target.partition(":")
-    return getattr(importlib.import_module(mod), cls)
+@dataclass(frozen=True)
+class OpenPolicy:
+    """What a participant session asks of a physical device when it opens it (:meth:`Device.from_protocol`).
+
+    ``watchdog_required``: refuse to open without a working firmware watchdog; ``calibration``: an
+    uncalibrated device is refused (``"refuse"``) or waited for (``"wait"``); ``on_message`` tells the
+    experimenter what the device needs.  Devices without a watchdog or a calibration ignore it.
+    """
+
+    watchdog_required: bool = False
+    calibration: str = "refuse"
+    on_message: Optional[Callable[[str], None]] = None
 
 
-def open_device(name: str, **settings: Any) -> Device:
-    """Create the backend ``name`` with ``settings`` and open it."""
-    return device_class(name)(**settings).open()
+def force_bound(protocol: Any, max_force_N: Optional[float]) -> float:
+    """``max_force_N`` if given, else the protocol's ``safety.max_force_N``."""
+    if max_force_N is not None:
+        return float(max_force_N)
+    if protocol is None:
+        raise InputError("max_force_N: give a force bound or a protocol")
+    return float(protocol.safety.max_force_N)

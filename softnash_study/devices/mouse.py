@@ -38,8 +38,8 @@ from typing import Optional
 
 import numpy as np
 
-from softnash_study.config.protocol import DEVICE_FORCE_LIMIT_N
-from softnash_study.devices.base import Device, DeviceInfo
+from softnash_study.devices.base import Device, DeviceInfo, force_bound
+from softnash_study.devices.factory import BACKENDS
 from softnash_study.errors import DeviceError, InputError
 
 #: the workspace used when neither a display nor a workspace is given (protocols/softnash-omega6.yaml's box)
@@ -67,6 +67,15 @@ class MouseDevice(Device):
     """
 
     backend = "mouse"
+
+    @classmethod
+    def from_protocol(cls, protocol=None, *, participant=None, display=None, max_force_N=None,
+                      opening=None) -> "MouseDevice":
+        """The pointer in ``display`` (the session's participant window) drives the cursor inside the
+        protocol's ``safety.workspace`` box."""
+        ws = protocol.safety.workspace if protocol is not None else None
+        return cls(max_force_N=force_bound(protocol, max_force_N), display=display,
+                   workspace_min=None if ws is None else ws.min_m, workspace_max=None if ws is None else ws.max_m)
 
     def __init__(self, *, max_force_N: float, display=None, workspace_min=None, workspace_max=None,
                  velocity_tau_s: float = 0.02):
@@ -133,7 +142,7 @@ class MouseDevice(Device):
         self._last_seq = -1
         self._t0 = self._t_read = time.monotonic()
         self.last_force[:] = 0.0
-        return DeviceInfo(backend="mouse", model="mouse", simulated=True, max_force_N=DEVICE_FORCE_LIMIT_N["mouse"],
+        return DeviceInfo(backend="mouse", model="mouse", simulated=True, max_force_N=BACKENDS["mouse"].max_force_N,
                           extra={"forces_rendered": False, "pointer": source})
 
     def _close(self) -> None:

@@ -34,8 +34,9 @@ import time
 import warnings
 from typing import Any, Callable, Optional
 
+from softnash_study.config.device import CALIBRATION_TIMEOUT_S, STATUS_PERIOD_S
 from softnash_study.devices import dhd as _dhd
-from softnash_study.devices.base import Device, DeviceInfo
+from softnash_study.devices.base import Device, DeviceInfo, OpenPolicy, force_bound
 from softnash_study.devices.omega_runtime import OmegaRuntime
 from softnash_study.errors import DeviceError, InputError
 
@@ -110,6 +111,23 @@ class Omega6Device(OmegaRuntime, Device):
     """
 
     backend = "omega6"
+
+    @classmethod
+    def from_protocol(cls, protocol=None, *, participant=None, display=None, max_force_N=None,
+                      opening: Optional[OpenPolicy] = None) -> "Omega6Device":
+        """The Omega.6 with the protocol's ``device`` block (the defaults without a protocol), opened as
+        ``opening`` asks (a participant session requires the watchdog and waits for or refuses calibration)."""
+        opening = opening or OpenPolicy()
+        kw: dict[str, Any] = {"watchdog_required": opening.watchdog_required, "calibration": opening.calibration,
+                              "on_message": opening.on_message}
+        if protocol is not None:
+            d = protocol.device
+            o = d.omega6
+            kw.update(index=o.index, gravity_compensation=o.gravity_compensation, watchdog_ms=o.watchdog_ms,
+                      brakes_on_close=o.brakes_on_close, velocity_window_ms=d.velocity_window,
+                      calibration_timeout_s=o.calibration_timeout_s or CALIBRATION_TIMEOUT_S,
+                      status_period_s=o.status_period_s or STATUS_PERIOD_S, period_s=protocol.trial.dt)
+        return cls(max_force_N=force_bound(protocol, max_force_N), **kw)
 
     def __init__(self, *, max_force_N: float, index: Optional[int] = None, gravity_compensation: bool = True,
                  watchdog_ms: Optional[float] = 20, watchdog_required: bool = False, brakes_on_close: bool = True,

@@ -28,12 +28,12 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from softnash_study.config.protocol import SimDevice as SimSettings
+from softnash_study.config.device import SimSettings
 from softnash_study.control.estimator import DEFAULT_VELOCITY_WINDOW_S, window_samples
-from softnash_study.devices.base import Device, DeviceInfo
+from softnash_study.devices.base import Device, DeviceInfo, force_bound
 from softnash_study.errors import DeviceError, ModelError
 from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
-from softnash_study.simulator.participant import OperatorTrial
+from softnash_study.simulator.participant import OperatorTrial, participant_seed
 
 
 def sensor_window(protocol) -> int:
@@ -192,6 +192,14 @@ class SimDevice(Device):
     """
 
     backend = "sim"
+
+    @classmethod
+    def from_protocol(cls, protocol=None, *, participant=None, display=None, max_force_N=None,
+                      opening=None) -> "SimDevice":
+        """The simulator of ``protocol``; its participant is the one the study simulator draws for the
+        ID ``participant`` (seed ``participant_seed(study.seed, participant)``; 0 without an ID)."""
+        seed = participant_seed(protocol.study.seed, participant) if protocol is not None and participant else 0
+        return cls(max_force_N=force_bound(protocol, max_force_N), protocol=protocol, participant_seed=seed)
 
     def __init__(self, *, max_force_N: float, protocol=None, participant_seed: int = 0, clock=None,
                  unheld_damping_Ns_per_m: Optional[float] = None, velocity_window_s: Optional[float] = None):

@@ -23,7 +23,14 @@ from softnash_study.errors import InputError
 from softnash_study.records import FLAG_DEVIATING, FLAG_FAULT, TrialRecord
 from softnash_study.servo.step import ServoStep
 from softnash_study.simulator.kernels import run_steps
-from softnash_study.simulator.participant import ParticipantParams, draw_participant, human_gains, prepare_operator_trial, true_plant
+from softnash_study.simulator.participant import (  # noqa: F401  (participant_seed: the session's import until it asks the factory)
+    ParticipantParams,
+    draw_participant,
+    human_gains,
+    participant_seed,
+    prepare_operator_trial,
+    true_plant,
+)
 
 
 @dataclass(frozen=True)
@@ -45,12 +52,6 @@ class TrialContext:
     target: np.ndarray  # (N, 3) the trial's target path
     n_samples: int
     chunk: int
-
-
-def participant_seed(study_seed: int, participant_id: str) -> int:
-    """Seed of a simulated participant, from the study seed and the participant id."""
-    ss = np.random.SeedSequence([int(study_seed), *participant_id.encode("utf-8")])
-    return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
 
 
 def trial_inputs(protocol: Protocol, mode: ModeGains, params: ParticipantParams, trial_seed: int, n: int, *,

@@ -52,6 +52,12 @@ INTRINSIC_STIFFNESS_N_PER_M = 150.0
 DEVIATION_RAMP_S = 0.3
 
 
+def participant_seed(study_seed: int, participant_id: str) -> int:
+    """Seed of a simulated participant, from the study seed and the participant id."""
+    ss = np.random.SeedSequence([int(study_seed), *participant_id.encode("utf-8")])
+    return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
+
+
 @dataclass(frozen=True)
 class ParticipantParams:
     """One simulated participant, drawn from the protocol's population."""

@@ -63,7 +63,8 @@ def simulate_study_metrics(loaded, n: int, seed: int) -> list[dict]:
     """Every trial's metrics of one simulated study of ``n`` participants (schedule and participants from ``seed``)."""
     from softnash_study.simulator.fastpath import simulate_metrics
     from softnash_study.config.schedule import make_schedule
-    from softnash_study.simulator.batch import TrialSpec, participant_seed
+    from softnash_study.simulator.batch import TrialSpec
+    from softnash_study.simulator.participant import participant_seed
 
     p = loaded.protocol
     sched = make_schedule(loaded, participants=n, seed=seed)

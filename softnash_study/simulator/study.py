@@ -93,7 +93,8 @@ def _run_group(args) -> tuple[list[dict], dict]:
     counter = counter if counter is not None else _COUNTER
     from concurrent.futures import ThreadPoolExecutor
 
-    from softnash_study.simulator.batch import TrialSpec, participant_seed, simulate_batch
+    from softnash_study.simulator.batch import TrialSpec, simulate_batch
+    from softnash_study.simulator.participant import participant_seed
 
     p = loaded.protocol
     answers = None

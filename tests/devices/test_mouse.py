@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from softnash_study.devices.base import open_device
+from softnash_study.devices.factory import open_device
 from softnash_study.devices.mouse import DEFAULT_WORKSPACE_MAX, DEFAULT_WORKSPACE_MIN, MouseDevice
 from softnash_study.display import Camera, DisplayClient, project
 from softnash_study.errors import DeviceError

@@ -12,7 +12,8 @@ from softnash_study.simulator import fastpath
 from softnash_study.simulator.fastpath import simulate_metrics
 from softnash_study.analysis.metrics import trial_metrics
 from softnash_study.config.protocol import load_protocol, parse_protocol
-from softnash_study.simulator.batch import TrialSpec, participant_seed, simulate_batch
+from softnash_study.simulator.batch import TrialSpec, simulate_batch
+from softnash_study.simulator.participant import participant_seed
 
 N_STEPS = 4000  # 4 s trials: fade-in, deviations (none before 2 s) and the participant's delay all happen
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from softnash_study.analysis.metrics import trial_metrics
-from softnash_study.config.protocol import SimDevice as SimSettings
+from softnash_study.config.device import SimSettings
 from softnash_study.config.protocol import LoadedProtocol, parse_protocol
 from softnash_study.config.targets import generate_target
 from softnash_study.control.dynamics import stylus_model
