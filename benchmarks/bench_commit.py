@@ -23,7 +23,6 @@ part of a commit that is compression, in the same run conditions).
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import statistics
 import sys
@@ -74,24 +73,15 @@ def answers() -> dict[str, QuestionnaireResult]:
                                         reverse_scored=[False] * 10)}
 
 
-def fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def copy_commit(path: Path, mutate) -> None:
     """The pre-issue-13 commit: copy the whole file, modify the copy, fsync, rename, fsync the folder."""
-    tmp = path.with_name(path.name + ".tmp")
-    shutil.copyfile(path, tmp)
-    with h5py.File(tmp, "r+") as f:
-        mutate(f)
-        f.flush()
-    fsync(tmp)
-    os.replace(tmp, path)
-    fsync(path.parent)
+    def write(tmp: Path) -> None:
+        shutil.copyfile(path, tmp)
+        with h5py.File(tmp, "r+") as f:
+            mutate(f)
+            f.flush()
+
+    storage.atomic_write(path, write, tmp=path.with_name(path.name + ".tmp"))
 
 
 def copy_scheme_trial(path: Path, rec: TrialRecord, filters: dict) -> None:

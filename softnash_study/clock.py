@@ -12,6 +12,6 @@ from datetime import datetime
 __all__ = ["now_iso"]
 
 
-def now_iso() -> str:
-    """Now, local time with its UTC offset, ISO 8601 to the millisecond."""
-    return datetime.now().astimezone().isoformat(timespec="milliseconds")
+def now_iso(timespec: str = "milliseconds") -> str:
+    """Now, local time with its UTC offset, ISO 8601 to the millisecond (``timespec="seconds"``: to the second)."""
+    return datetime.now().astimezone().isoformat(timespec=timespec)

@@ -12,10 +12,12 @@ from typing import Any
 
 from softnash_study.errors import InputError
 
-__all__ = ["PARTICIPANT_ID", "check_participant_id", "is_participant_id"]
+__all__ = ["ID_RULE", "PARTICIPANT_ID", "check_participant_id", "is_participant_id"]
 
 #: letters, digits, '-' and '_', 1 to 64 of them
 PARTICIPANT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+#: the rule in words, for error messages
+ID_RULE = "IDs may contain only letters, digits, '-' and '_' (1-64 characters)"
 
 
 def is_participant_id(value: Any) -> bool:
@@ -26,6 +28,5 @@ def is_participant_id(value: Any) -> bool:
 def check_participant_id(value: Any, *, what: str = "participant") -> str:
     """``value`` if it is a valid participant ID, else :class:`InputError` naming ``what``."""
     if not is_participant_id(value):
-        raise InputError(f"{what}: IDs may contain only letters, digits, '-' and '_' (1-64 characters), "
-                         f"got {value!r}")
+        raise InputError(f"{what}: {ID_RULE}, got {value!r}")
     return value

@@ -15,7 +15,6 @@ inside the functions.
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
 import math
 from pathlib import Path
@@ -24,14 +23,15 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from softnash_study import __version__
-from softnash_study.analysis.export import atomic_write_text
 from softnash_study.analysis.figures import INTERVALS, figures_markdown, plot_by_mode, plot_vs_tau
 from softnash_study.analysis.inference import metric_stats
 from softnash_study.analysis.metric_names import METRICS, mode_sort_key
 from softnash_study.analysis.report import format_report
 from softnash_study.analysis.stats import cronbach_alpha, reverse_items
 from softnash_study.analysis.table import StudyTable, collect_inputs, load_study
+from softnash_study.clock import now_iso
 from softnash_study.errors import InputError, SoftNashError
+from softnash_study.storage.atomic import atomic_write_text
 
 __all__ = ["METRICS", "AnalysisResult", "MissingExtra", "analyze", "analyze_table", "soas_reliability"]
 DEFAULT_REFERENCE = "CLASSIC"
@@ -171,7 +171,7 @@ def analyze_table(table: StudyTable, *, reference: str = DEFAULT_REFERENCE, leve
                                level=level) for m in METRICS}
     doc = {
         "generated_by": f"softnash-study {__version__}",
-        "generated": _dt.datetime.now(_dt.timezone.utc).astimezone().isoformat(timespec="seconds"),
+        "generated": now_iso(timespec="seconds"),
         "data": _data_block(table, df, modes), "mode_order": modes, "reference": reference, "ci_level": level,
         "interval": interval, "metrics": metrics, "reliability": {"soas": soas_reliability(df, table)},
         "notes": notes,

@@ -17,8 +17,6 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, NamedTuple, Optional, Sequence
 
@@ -28,9 +26,10 @@ from softnash_study.analysis.table import (BASE_COLUMNS, TAIL_COLUMNS, Skipped, 
                                            collect_inputs, load_study)
 from softnash_study.errors import InputError
 from softnash_study.records import FLAG_FADING
+from softnash_study.storage.atomic import atomic_write_text
 
-__all__ = ["BASE_COLUMNS", "TAIL_COLUMNS", "ExportResult", "Skipped", "StudyTable", "atomic_write_text",
-           "collect_inputs", "export", "format_csv", "load_study", "write_samples_csv"]
+__all__ = ["BASE_COLUMNS", "TAIL_COLUMNS", "ExportResult", "Skipped", "StudyTable", "collect_inputs",
+           "export", "format_csv", "load_study", "write_samples_csv"]
 #: fields written by ``--samples`` (those present in a trial), one column per axis for vectors
 SAMPLE_EXPORT_FIELDS = ["position", "velocity", "target", "target_velocity", "force", "force_command",
                         "human_command", "human_force"]
@@ -71,23 +70,6 @@ def format_csv(table: StudyTable) -> str:
     for r in table.rows:
         w.writerow([_cell(r.get(c)) for c in cols])
     return buf.getvalue()
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def sidecar_path(out: Path) -> Path:

@@ -126,7 +126,7 @@ def write_outputs(out: Path, loaded, by_n: dict, contrasts, *, alpha: float, see
 
     Returns (document, files).
     """
-    from softnash_study.analysis.export import atomic_write_text
+    from softnash_study.storage.atomic import atomic_write_text
 
     doc = power_document(loaded, by_n, contrasts, alpha=alpha, seed=seed, studies=studies)
     files = [out / "power.json", out / "power.csv"]

@@ -209,7 +209,7 @@ class EvalStore:
                 raise InputError(f"--out: {self.folder} holds evaluations of a different calibration "
                                  f"({', '.join(diff)} differ); choose another --out or remove that folder")
         else:
-            from softnash_study.analysis.export import atomic_write_text
+            from softnash_study.storage.atomic import atomic_write_text
 
             atomic_write_text(run, json.dumps(args, indent=1, sort_keys=True) + "\n")
         if self.path.exists():

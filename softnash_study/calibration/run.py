@@ -104,7 +104,7 @@ def calibrate(protocol_path: Path, *, target: Path, free: Sequence[str], studies
                               protocol_data(proto), header=header)
     if parse_protocol(text, source=str(out)) != proto:  # the edit must give exactly the fitted protocol
         raise InputError(f"--out: the calibrated text of {out} does not reproduce the fitted values")
-    from softnash_study.analysis.export import atomic_write_text
+    from softnash_study.storage.atomic import atomic_write_text
 
     atomic_write_text(out, text)
     atomic_write_text(folder / "fit_table.csv", report.fit_table_csv(rows))

@@ -41,7 +41,6 @@ import hashlib
 import json
 import os
 import re
-import tempfile
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +53,7 @@ from softnash_study import __version__
 from softnash_study.config.protocol import LoadedProtocol
 from softnash_study.config.yamlio import parse_yaml, read_text_file
 from softnash_study.errors import InputError, ScheduleError, StorageError
+from softnash_study.ids import ID_RULE, check_participant_id, is_participant_id
 
 DESIGNS = ("williams", "latin", "random")
 #: Largest participant count :func:`make_schedule` accepts (guards against typos such as 1200).
@@ -376,8 +376,7 @@ def pilot_schedule(loaded_protocol: LoadedProtocol, participant_id: str) -> Part
     the first 128 bits of ``sha256(participant_id)`` (``i = 0``: order, ``i = 1``: seeds),
     so the same participant ID always gets the same order.  ``sequence`` is 0.
     """
-    if not isinstance(participant_id, str) or not participant_id.strip():
-        raise InputError(f"participant: must be a non-empty ID such as P01, got {participant_id!r}")
+    check_participant_id(participant_id)
     p = loaded_protocol.protocol
     h = int.from_bytes(hashlib.sha256(participant_id.encode("utf-8")).digest()[:16], "big")
     entropy = [p.study.seed, h]
@@ -460,35 +459,22 @@ def write_schedule(schedule: Schedule, path: Union[str, Path], *, force: bool = 
     path = Path(path)
     if path.is_dir():
         raise ScheduleError(f"{path}: is a directory, not a schedule file")
+    exists = f"{path}: already exists, not overwritten (use --force to replace it)"
     if path.exists() and not force:
-        raise ScheduleError(f"{path}: already exists, not overwritten (use --force to replace it)")
+        raise ScheduleError(exists)
     data = schedule_to_yaml(schedule).encode("utf-8")
-    tmp = None
+    from softnash_study.storage.atomic import FolderSyncError, atomic_write  # here: h5py only when writing
+
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        with os.fdopen(fd, "wb") as fh:
-            os.fchmod(fh.fileno(), 0o666 & ~_umask())  # mkstemp makes 0600; give a normal file's mode
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        if force:
-            os.replace(tmp, path)
-        else:
-            try:
-                os.link(tmp, path)
-            except FileExistsError:
-                raise ScheduleError(f"{path}: already exists, not overwritten (use --force to replace it)") from None
-            except OSError:  # no hard links on this file system
-                if path.exists():
-                    raise ScheduleError(f"{path}: already exists, not overwritten (use --force to replace it)") from None
-                os.replace(tmp, path)
-        _fsync_dir(path.parent)
+        # mkstemp makes 0600; give a normal file's mode
+        atomic_write(path, lambda tmp: tmp.write_bytes(data), overwrite=force, mode=0o666 & ~_umask())
+    except FileExistsError:
+        raise ScheduleError(exists) from None
+    except FolderSyncError as exc:
+        raise StorageError(f"{path}: schedule written, but {exc.strerror or exc}") from None
     except OSError as exc:
         raise StorageError(f"{path}: cannot write schedule: {exc.strerror or exc}") from None
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 
@@ -496,19 +482,6 @@ def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
-
-
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 # --------------------------------------------------------------------------- YAML in
@@ -617,6 +590,8 @@ def parse_schedule(text: str, *, source: str = "<schedule>") -> Schedule:
         loc = ("participants", i)
         r.mapping(entry, loc, keys=_PARTICIPANT_KEYS, required=_PARTICIPANT_KEYS)
         pid = r.string(entry["id"], loc + ("id",))
+        if not is_participant_id(pid):
+            raise r.fail(loc + ("id",), f"{ID_RULE}, got {_show(pid)}")
         if pid in where_id:
             raise r.fail(loc + ("id",), f"{pid} appears more than once (also participants[{where_id[pid]}])")
         where_id[pid] = i

@@ -249,21 +249,31 @@ class DisplayClient:
             raise InputError(f"screenshot: the file name must end in .png, got {str(path)!r}")
         if not path.parent.is_dir():
             raise StorageError(f"screenshot: folder {str(path.parent)!r} does not exist")
+        # the display process saves to a temporary name (ending in .png: pygame picks the format from it)
         tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-        with self._lock:
-            if self._closed or not self._process.is_alive():
-                raise DisplayUnavailable("screenshot: the display process is not running")
-            try:
-                self._conn.send(("screenshot", str(tmp)))
-                if not self._conn.poll(timeout_s):
-                    raise DisplayUnavailable(f"screenshot: no answer from the display within {timeout_s:g} s")
-                msg = self._conn.recv()
-            except (EOFError, OSError, BrokenPipeError):
-                raise DisplayUnavailable("screenshot: the display process stopped") from None
-        if msg[0] != "saved":
-            tmp.unlink(missing_ok=True)
-            raise StorageError(f"screenshot: could not write {str(path)!r}: {msg[1]}")
-        os.replace(tmp, path)
+
+        def save(tmp: Path) -> None:
+            with self._lock:
+                if self._closed or not self._process.is_alive():
+                    raise DisplayUnavailable("screenshot: the display process is not running")
+                try:
+                    self._conn.send(("screenshot", str(tmp)))
+                    if not self._conn.poll(timeout_s):
+                        raise DisplayUnavailable(f"screenshot: no answer from the display within {timeout_s:g} s")
+                    msg = self._conn.recv()
+                except (EOFError, OSError, BrokenPipeError):
+                    raise DisplayUnavailable("screenshot: the display process stopped") from None
+            if msg[0] != "saved":
+                raise StorageError(f"screenshot: could not write {str(path)!r}: {msg[1]}")
+
+        from softnash_study.storage.atomic import atomic_write
+
+        try:
+            atomic_write(path, save, tmp=tmp)
+        except SoftNashError:
+            raise
+        except OSError as exc:
+            raise StorageError(f"screenshot: could not write {str(path)!r}: {exc.strerror or exc}") from None
         return path
 
     # ------------------------------------------------------------------ lifecycle

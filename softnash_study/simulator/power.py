@@ -125,7 +125,7 @@ def _check_args(participants: Sequence[int], studies: int, alpha: float) -> list
 
 def _saved_args(out: Path, args: dict) -> None:
     """Write the arguments of a new analysis, or check them against those saved in ``out``."""
-    from softnash_study.analysis.export import atomic_write_text
+    from softnash_study.storage.atomic import atomic_write_text
 
     path = out / ARGS_FILE
     if path.exists():
@@ -206,7 +206,7 @@ def run_power(loaded, *, participants: Sequence[int], studies: int, out_dir: Pat
 
 
 def _run_chunks(loaded, seed, todo, out, results, scheduler, workers, progress, done) -> int:
-    from softnash_study.analysis.export import atomic_write_text
+    from softnash_study.storage.atomic import atomic_write_text
 
     client, cluster = dask_client(scheduler, workers, command="power")
     futures = []

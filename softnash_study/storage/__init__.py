@@ -6,7 +6,8 @@ of re-run trials and the experimenter's event log (``docs/data-format.md``).
 
 Modules, by job (each imports only those above it)::
 
-    atomic   the temporary name, fsync of a file and its folder, the writer lock
+    atomic   the one atomic write (atomic_write, atomic_write_text), fsync, the writer lock
+    journal  the undo journal of a commit in place
     layout   names, required attributes, compression, attribute values; Event, PlannedTrial
     checks   validation of what a caller asks to write
     verify   opening for reading, structure checks (verify_file)
@@ -19,7 +20,14 @@ Modules, by job (each imports only those above it)::
 This package re-exports the public names; callers use ``storage.commit_trial`` etc.
 """
 
-from softnash_study.storage.atomic import lock_holder, lock_path, participant_lock, tmp_path
+from softnash_study.storage.atomic import (
+    atomic_write,
+    atomic_write_text,
+    lock_holder,
+    lock_path,
+    participant_lock,
+    tmp_path,
+)
 from softnash_study.storage.journal import journal_path
 from softnash_study.storage.layout import ABORTED_NAME, EVENT_KINDS, Event, PlannedTrial
 from softnash_study.storage.procedure import (
@@ -38,7 +46,7 @@ from softnash_study.storage.write import (
 )
 
 __all__ = [
-    "ABORTED_NAME", "EVENT_KINDS", "Event", "ParticipantData", "ParticipantInfo", "PlannedTrial", "PracticeSlot",
+    "ABORTED_NAME", "EVENT_KINDS", "Event", "atomic_write", "atomic_write_text", "ParticipantData", "ParticipantInfo", "PlannedTrial", "PracticeSlot",
     "PracticeState", "SessionState", "StoredTrial", "append_events", "commit_practice",
     "commit_practice_questionnaires", "commit_questionnaires", "commit_recommendation", "commit_trial", "create_participant_file",
     "journal_path", "lock_holder", "lock_path", "practice_state",

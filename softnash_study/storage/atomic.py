@@ -1,19 +1,32 @@
-"""Crash-safe file primitives: the temporary name, fsync of a file and of its folder, and the writer lock.
+"""Crash-safe file writing: the one atomic write, fsync of a file and of its folder, and the writer lock.
 
-A commit writes ``<file>.tmp``, fsyncs it, renames it over ``<file>`` (``os.replace``,
-atomic on POSIX) and fsyncs the folder so the rename is durable; writers of one file are
-serialised by ``<file>.lock`` (``fcntl.flock``).
+:func:`atomic_write` is how every whole file of the package is put in place (a new
+participant file, a rewrite without dropped objects, a rescue file, the undo journal,
+schedules, exports and analysis reports, calibration and power outputs, screenshots)::
+
+    write   <tmp>                      the whole new content, beside <file>
+    fsync   <tmp>
+    rename  <tmp> -> <file>            os.replace (atomic on POSIX); or, never to replace
+                                       a file, os.link (fails if <file> exists)
+    fsync   the folder                 makes the rename durable
+
+so a reader or a crash sees the old file or the new one, never half of one.  (A trial's
+commit into an existing participant file is made in place under an undo journal,
+:mod:`softnash_study.storage.journal`.)  Writers of one participant file are serialised
+by ``<file>.lock`` (``fcntl.flock``).
 """
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import os
+import tempfile
 import threading
 import time as _time
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator, Union
+from typing import Callable, Iterator, Optional, Union
 
 from softnash_study.errors import StorageError
 
@@ -60,6 +73,82 @@ def _unlink_quiet(path: Path) -> None:
         os.unlink(path)
     except FileNotFoundError:
         pass
+
+
+class FolderSyncError(OSError):
+    """The new file is in place, but its folder could not be fsynced (the rename may not survive a power cut)."""
+
+
+def _new_tmp(path: Path) -> Path:
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    return Path(name)
+
+
+def _link_new(tmp: Path, path: Path) -> None:
+    """Put ``tmp`` at ``path`` only if ``path`` does not exist (FileExistsError otherwise)."""
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        raise
+    except OSError:  # no hard links on this file system: check, then rename
+        if path.exists():
+            raise FileExistsError(errno.EEXIST, "File exists", str(path)) from None
+        os.replace(tmp, path)
+    else:
+        _unlink_quiet(tmp)
+
+
+def atomic_write(path: PathLike, write: Callable[[Path], None], *, tmp: Optional[PathLike] = None,
+                 overwrite: bool = True, mode: Optional[int] = None) -> Path:
+    """Put a complete new ``path`` in place, or leave ``path`` as it was; returns ``path``.
+
+    ``write(tmp)`` writes the whole content to the temporary file ``tmp`` and closes it:
+    by default a new unique ``.<name>.XXXXXXXX.tmp`` beside ``path`` (created with mode
+    ``0600``; ``mode`` sets the new file's permission bits); a caller that holds the
+    file's lock may name its own (storage: ``<file>.tmp``, replaced if stale; the display:
+    a name ending in ``.png``).  Then ``tmp`` is fsynced and renamed over ``path``
+    (``overwrite``) or hard-linked to it, which fails with :class:`FileExistsError` rather
+    than replace a file created meanwhile; then the folder is fsynced.
+
+    Any exception before the rename removes ``tmp`` and propagates, ``path`` untouched.
+    A failed fsync of the folder raises :class:`FolderSyncError` (``path`` is new).
+    """
+    path = Path(path)
+    if tmp is None:
+        tmp = _new_tmp(path)
+    else:
+        tmp = Path(tmp)
+        _unlink_quiet(tmp)
+    try:
+        write(tmp)
+        if mode is not None:
+            os.chmod(tmp, mode)
+        _fsync_file(tmp)
+        if overwrite:
+            os.replace(tmp, path)
+        else:
+            _link_new(tmp, path)
+    except BaseException:
+        _unlink_quiet(tmp)
+        raise
+    try:
+        _fsync_dir(path.parent)
+    except OSError as exc:
+        raise FolderSyncError(exc.errno, f"cannot sync the folder {path.parent} ({_one_line(exc)})") from None
+    return path
+
+
+def atomic_write_text(path: PathLike, text: str) -> Path:
+    """:func:`atomic_write` of ``text`` (UTF-8, newlines as given), creating the folder if needed."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+
+    return atomic_write(path, write)
 
 
 _HELD: dict[tuple[str, int], list] = {}

@@ -47,6 +47,8 @@ from typing import Callable, Iterator, Optional
 
 import h5py
 
+from softnash_study.storage.atomic import _fsync_dir, atomic_write
+
 PAGE = 4096
 MAGIC_INTENT = b"SNJRNL-I"
 MAGIC_UNDO = b"SNJRNL-U"
@@ -56,14 +58,6 @@ _PAGE = struct.Struct("<QI")  # offset, length
 
 def journal_path(path: Path) -> Path:
     return path.with_name(path.name + ".journal")
-
-
-def _fsync_dir(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 class OverlayFile(io.RawIOBase):
@@ -237,21 +231,21 @@ def write_intent(path: Path, boundary: int) -> None:
 def write_undo(path: Path, boundary: int, old_pages: list[tuple[int, bytes]]) -> None:
     """The undo journal, durable and complete before any committed byte is overwritten."""
     jp = journal_path(path)
-    tmp = jp.with_name(jp.name + ".tmp")
-    h = hashlib.sha256()
-    with open(tmp, "wb") as fh:
-        head = _HEAD.pack(MAGIC_UNDO, boundary, len(old_pages))
-        fh.write(head)
-        h.update(head)
-        for off, data in old_pages:
-            rec = _PAGE.pack(off, len(data)) + data
-            fh.write(rec)
-            h.update(rec)
-        fh.write(h.digest())
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, jp)
-    _fsync_dir(path.parent)
+
+    def write(tmp: Path) -> None:
+        h = hashlib.sha256()
+        with open(tmp, "wb") as fh:
+            head = _HEAD.pack(MAGIC_UNDO, boundary, len(old_pages))
+            fh.write(head)
+            h.update(head)
+            for off, data in old_pages:
+                rec = _PAGE.pack(off, len(data)) + data
+                fh.write(rec)
+                h.update(rec)
+            fh.write(h.digest())
+
+    # <journal>.tmp, not a unique name: roll_back removes a stale one
+    atomic_write(jp, write, tmp=jp.with_name(jp.name + ".tmp"))
 
 
 def read_journal(path: Path) -> Optional[tuple[str, int, list[tuple[int, bytes]]]]:

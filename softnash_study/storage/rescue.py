@@ -20,7 +20,6 @@ or schedule is refused.
 
 from __future__ import annotations
 
-import os
 import tempfile
 import uuid
 from pathlib import Path
@@ -32,7 +31,7 @@ import h5py
 from softnash_study.clock import now_iso
 from softnash_study.errors import InputError, StorageError
 from softnash_study.records import QuestionnaireResult, TrialRecord
-from softnash_study.storage.atomic import _fsync_dir, _fsync_file, _one_line, _unlink_quiet
+from softnash_study.storage.atomic import _one_line, atomic_write
 from softnash_study.storage.checks import _check_events, _check_questionnaires, _check_record
 from softnash_study.storage.layout import Event, _filters
 from softnash_study.storage.read import ParticipantData, read_participant
@@ -66,9 +65,8 @@ def write_rescue(data_path: Path, folder: Optional[Path], *, record: TrialRecord
     rid = uuid.uuid4().hex
     stamp = now_iso()[:19].replace("-", "").replace(":", "")
     path = folder / f"{data.participant}-{record.key}-{stamp}-{rid[:8]}{RESCUE_SUFFIX}"
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
+
+    def write(tmp: Path) -> None:
         with h5py.File(tmp, "w") as f:
             _write_root(f, participant=data.participant, loaded_protocol=_as_loaded(data), schedule=data.schedule,
                         schedule_meta=data.schedule_meta, simulated=data.simulated, device=data.device,
@@ -80,11 +78,11 @@ def write_rescue(data_path: Path, folder: Optional[Path], *, record: TrialRecord
                             "rescue_created": now_iso()})
             _store_trial(f, record, arrays, qs, keep_previous_attempt=True, filters=_filters("gzip", None), path=path)
             _append_events(f, evs)
-        _fsync_file(tmp)
-        os.replace(tmp, path)
-        _fsync_dir(folder)
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, write, tmp=path.with_name(path.name + ".tmp"), overwrite=False)
     except (OSError, ValueError, RuntimeError, KeyError, TypeError, InputError) as exc:
-        _unlink_quiet(tmp)
         raise StorageError(f"cannot write a rescue file in {folder} ({_one_line(exc)})") from None
     return path
 

@@ -15,7 +15,7 @@ fsynced) before they are overwritten, and deleting the journal is the commit poi
 Its cost is what it adds, whatever the file's size.  A reader (under the file's
 shared lock) or a crash therefore sees either the file before the commit or after it,
 never half a trial; the next writer rolls back what a crashed commit left.  New files
-are written to ``<file>.tmp`` and renamed into place.
+are written to ``<file>.tmp`` and renamed into place (:func:`~softnash_study.storage.atomic.atomic_write`).
 
 Errors: damaged, unreadable or foreign files raise
 :class:`~softnash_study.errors.StorageError` with a one-line message naming the
@@ -25,7 +25,6 @@ match the schedule) raises :class:`~softnash_study.errors.InputError`.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -37,7 +36,7 @@ from softnash_study.clock import now_iso
 from softnash_study.errors import InputError, StorageError
 from softnash_study.records import SCHEMA_VERSION, QuestionnaireResult, TrialRecord
 from softnash_study.storage.atomic import (
-    PathLike, _fsync_dir, _fsync_file, _one_line, _unlink_quiet, participant_lock, tmp_path,
+    FolderSyncError, PathLike, _one_line, _unlink_quiet, atomic_write, participant_lock, tmp_path,
 )
 from softnash_study.storage.checks import (
     _check_common, _check_events, _check_iso, _check_questionnaires, _check_record,
@@ -254,23 +253,17 @@ def _commit(path: Path, mutate: Callable[[h5py.File], None], *,
 
 
 def _rewrite_without(path: Path, apply: Callable[[h5py.File], None], dropped: set[str]) -> None:
-    tmp = tmp_path(path)
-    _unlink_quiet(tmp)  # stale copy of a crashed commit (we hold the lock: nobody else writes it)
-    try:
+    def write(tmp: Path) -> None:
         with h5py.File(path, "r") as src, h5py.File(tmp, "w") as dst:
             for k, v in src.attrs.items():
                 dst.attrs[k] = v
             _copy_except(src, dst, dropped)
             apply(dst)
             dst.flush()
-        _fsync_file(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        _unlink_quiet(tmp)
-        raise
-    try:
-        _fsync_dir(path.parent)
-    except OSError as exc:
+
+    try:  # a stale <file>.tmp of a crashed commit is replaced (we hold the lock: nobody else writes it)
+        atomic_write(path, write, tmp=tmp_path(path))
+    except FolderSyncError as exc:
         raise StorageError(f"{path}: committed, but the folder could not be synced ({_one_line(exc)})") from None
 
 
@@ -281,27 +274,21 @@ def _write_new(path: Path, fill: Callable[[h5py.File], None], *, overwrite: bool
     with participant_lock(path):
         if path.exists() and not overwrite:
             raise InputError(f"{path}: participant file already exists; it is never overwritten")
-        tmp = tmp_path(path)
-        _unlink_quiet(tmp)
+
+        def write(tmp: Path) -> None:
+            with h5py.File(tmp, "w") as f:
+                fill(f)
+                f.flush()
+            _unlink_quiet(journal_path(path))  # a journal of a file replaced (or deleted) must not touch this one
+
         try:
-            try:
-                with h5py.File(tmp, "w") as f:
-                    fill(f)
-                    f.flush()
-                _fsync_file(tmp)
-                _unlink_quiet(journal_path(path))  # a journal of a file replaced (or deleted) must not touch this one
-                os.replace(tmp, path)
-            except (InputError, StorageError):
-                raise
-            except (OSError, ValueError, RuntimeError, KeyError, TypeError) as exc:
-                raise StorageError(f"{path}: cannot write the participant file ({_one_line(exc)})") from None
-        except BaseException:
-            _unlink_quiet(tmp)
+            atomic_write(path, write, tmp=tmp_path(path))
+        except (InputError, StorageError):
             raise
-        try:
-            _fsync_dir(path.parent)
-        except OSError as exc:
+        except FolderSyncError as exc:
             raise StorageError(f"{path}: written, but the folder could not be synced ({_one_line(exc)})") from None
+        except (OSError, ValueError, RuntimeError, KeyError, TypeError) as exc:
+            raise StorageError(f"{path}: cannot write the participant file ({_one_line(exc)})") from None
 
 
 def create_participant_file(path: PathLike, *, participant: str, loaded_protocol: Any,

@@ -315,6 +315,8 @@ def _mutations():
         ("participants empty", lambda d: d.__setitem__("participants", []), "participants: must not be empty"),
         ("duplicate id", setp(2, "id", "P01"), r"participants\[2\]\.id: P01 appears more than once"),
         ("id type", setp(0, "id", 1), r"participants\[0\]\.id: must be a non-empty string"),
+        ("id with a path", setp(0, "id", "../P01"), r"participants\[0\]\.id: IDs may contain only letters, digits"),
+        ("id too long", setp(1, "id", "P" * 65), r"participants\[1\]\.id: IDs may contain only .*\(1-64 characters\)"),
         ("sequence type", setp(1, "sequence", "x"), r"participants\[1\]\.sequence"),
         ("missing trials", lambda d: d["participants"][0].pop("trials"), r"participants\[0\]: required key 'trials'"),
         ("unknown mode", sett(0, 1, "mode", "NASH_9"), r"participants\[0\]\.trials\[1\]\.mode: NASH_9 is not one"),
@@ -428,6 +430,9 @@ def test_pilot_schedule():
     assert len(others) > 5
     with pytest.raises(InputError, match="participant"):
         pilot_schedule(lp, "  ")
+    for bad in ("P 01", "P01.h5", "a/b", "P" * 65):  # the ID names the participant's file: the one ID rule
+        with pytest.raises(InputError, match=r"participant: IDs may contain only letters, digits, '-' and '_'"):
+            pilot_schedule(lp, bad)
 
 
 # --------------------------------------------------------------------------- shipped file
