@@ -18,14 +18,9 @@ display process need it).
 """
 
 from softnash_study.display.feed import DisplayFeed, DisplayState, DisplayStatus, InputFeed, Phase, PointerState
-from softnash_study.display.process import (
-    DisplayClient,
-    DisplayUnavailable,
-    PointerInput,
-    display_available,
-    is_headless,
-)
+from softnash_study.display.process import DisplayClient, DisplayUnavailable, display_available, is_headless
 from softnash_study.display.projection import Camera, project, unproject_to_plane_x
+from softnash_study.display.window import PointerInput
 
 __all__ = [
     "Camera",
