@@ -26,7 +26,7 @@ from softnash_study.analysis.table import (BASE_COLUMNS, TAIL_COLUMNS, Skipped, 
                                            collect_inputs, load_study)
 from softnash_study.errors import InputError
 from softnash_study.records import FLAG_FADING
-from softnash_study.storage.atomic import atomic_write_text
+from softnash_study.storage import atomic_write_text, is_hdf5
 
 __all__ = ["BASE_COLUMNS", "TAIL_COLUMNS", "ExportResult", "Skipped", "StudyTable", "collect_inputs",
            "export", "format_csv", "load_study", "write_samples_csv"]
@@ -152,15 +152,6 @@ def _csv_text(s: str) -> str:
     return s
 
 
-def _is_hdf5(path: Path) -> bool:
-    """True for a file that starts with the HDF5 signature."""
-    try:
-        with open(path, "rb") as f:
-            return f.read(8) == b"\x89HDF\r\n\x1a\n"
-    except OSError:
-        return False
-
-
 def export(data: Sequence[Path | str], *, out: Path | str = "trials.csv", samples_dir: Optional[Path | str] = None,
            include_incomplete: bool = False, exclude_fades: bool = False, allow_mixed: bool = False,
            force: bool = False, include_practice: bool = False, with_info: bool = False) -> ExportResult:
@@ -185,8 +176,8 @@ def export(data: Sequence[Path | str], *, out: Path | str = "trials.csv", sample
     if out.is_dir():
         raise InputError(f"--out: {out} is a folder; give a file name such as {out / 'trials.csv'}")
     for target in (out, side):
-        if target.exists() and (not force or _is_hdf5(target)):
-            why = "an HDF5 file, never overwritten" if _is_hdf5(target) else "exists; --force overwrites it"
+        if target.exists() and (not force or is_hdf5(target)):
+            why = "an HDF5 file, never overwritten" if is_hdf5(target) else "exists; --force overwrites it"
             raise InputError(f"--out: {target} {why}")
     sdir = Path(samples_dir) if samples_dir is not None else None
     if sdir is not None and sdir.exists() and not sdir.is_dir():

@@ -17,6 +17,7 @@ from typing import Mapping, NamedTuple, Optional
 import numpy as np
 
 from softnash_study.analysis.metric_names import BETTER, LABELS, NAMES, SCALES
+from softnash_study.storage.atomic import atomic_write_figure
 
 #: Okabe & Ito (2008) colour-blind-safe palette
 OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442", "#000000")
@@ -46,7 +47,8 @@ def _save(fig, out_dir: Path, stem: str) -> list[str]:
     names = []
     for ext in FORMATS:
         path = out_dir / f"{stem}.{ext}"
-        fig.savefig(path, dpi=DPI, bbox_inches="tight", metadata={"Date": None} if ext in ("svg", "pdf") else None)
+        atomic_write_figure(fig, path, dpi=DPI, bbox_inches="tight",
+                            metadata={"Date": None} if ext in ("svg", "pdf") else None)
         names.append(path.name)
     return names
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from softnash_study import __version__
 from softnash_study.analysis.planned import power_table
+from softnash_study.storage.atomic import atomic_write_figure, atomic_write_text
 
 METRIC_LABELS = {"rms_mm": "RMS error", "conflict_J": "conflict energy", "nfi": "NFI", "balanced_score": "BalancedScore"}
 TEST_NAMES = {"mixed": "mixed model", "paired": "paired t"}
@@ -115,7 +116,8 @@ def plot_power(doc: dict, stem: Path, *, test: str = "mixed") -> list[Path]:
     paths = []
     for ext in ("pdf", "svg", "png"):
         path = stem.with_suffix(f".{ext}")
-        fig.savefig(path, dpi=200 if ext == "png" else None, metadata={"Date": None} if ext in ("pdf", "svg") else None)
+        atomic_write_figure(fig, path, dpi=200 if ext == "png" else None,
+                            metadata={"Date": None} if ext in ("pdf", "svg") else None)
         paths.append(path)
     plt.close(fig)
     return paths
@@ -126,7 +128,6 @@ def write_outputs(out: Path, loaded, by_n: dict, contrasts, *, alpha: float, see
 
     Returns (document, files).
     """
-    from softnash_study.storage.atomic import atomic_write_text
 
     doc = power_document(loaded, by_n, contrasts, alpha=alpha, seed=seed, studies=studies)
     files = [out / "power.json", out / "power.csv"]

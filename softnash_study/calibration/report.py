@@ -23,6 +23,7 @@ import numpy as np
 
 from softnash_study.calibration.fit import Problem, decode_means
 from softnash_study.calibration.targets import METRICS
+from softnash_study.storage.atomic import atomic_write_figure
 
 STEP = 0.02
 BOUND_TOL = 1e-3  # a fitted value within this share of its bound range of a bound is flagged
@@ -132,7 +133,7 @@ def figure(rows: Sequence[dict], modes: Sequence[str], path_stem: Path, *, title
     out = []
     for ext in ("png", "pdf", "svg"):
         p = path_stem.with_suffix(f".{ext}")
-        fig.savefig(p, dpi=130)
+        atomic_write_figure(fig, p, dpi=130)
         out.append(p)
     plt.close(fig)
     return out

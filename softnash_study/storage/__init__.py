@@ -22,6 +22,7 @@ This package re-exports the public names; callers use ``storage.commit_trial`` e
 
 from softnash_study.storage.atomic import (
     atomic_write,
+    atomic_write_figure,
     atomic_write_text,
     lock_holder,
     lock_path,
@@ -35,7 +36,7 @@ from softnash_study.storage.procedure import (
 )
 from softnash_study.storage.read import ParticipantData, SessionState, StoredTrial, read_participant, session_state
 from softnash_study.storage.tuning import commit_recommendation
-from softnash_study.storage.verify import verify_file
+from softnash_study.storage.verify import is_hdf5, verify_file
 from softnash_study.storage.write import (
     append_events,
     commit_questionnaires,
@@ -46,10 +47,11 @@ from softnash_study.storage.write import (
 )
 
 __all__ = [
-    "ABORTED_NAME", "EVENT_KINDS", "Event", "atomic_write", "atomic_write_text", "ParticipantData", "ParticipantInfo", "PlannedTrial", "PracticeSlot",
-    "PracticeState", "SessionState", "StoredTrial", "append_events", "commit_practice",
-    "commit_practice_questionnaires", "commit_questionnaires", "commit_recommendation", "commit_trial", "create_participant_file",
-    "journal_path", "lock_holder", "lock_path", "practice_state",
+    "ABORTED_NAME", "EVENT_KINDS", "Event", "ParticipantData", "ParticipantInfo", "PlannedTrial", "PracticeSlot",
+    "PracticeState", "SessionState", "StoredTrial", "append_events", "atomic_write", "atomic_write_figure",
+    "atomic_write_text", "commit_practice", "commit_practice_questionnaires", "commit_questionnaires",
+    "commit_recommendation", "commit_trial", "create_participant_file", "is_hdf5", "journal_path", "lock_holder",
+    "lock_path", "practice_state",
     "participant_lock", "read_participant", "retire_trial", "session_state", "tmp_path", "verify_file",
     "write_participant",
 ]

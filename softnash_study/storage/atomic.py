@@ -151,6 +151,13 @@ def atomic_write_text(path: PathLike, text: str) -> Path:
     return atomic_write(path, write)
 
 
+def atomic_write_figure(fig, path: PathLike, **savefig_kw) -> Path:
+    """:func:`atomic_write` of a matplotlib figure, in the format its suffix names (``.png``, ``.pdf``, ``.svg``)."""
+    path = Path(path)
+    fmt = path.suffix.lstrip(".").lower()
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, format=fmt, **savefig_kw))
+
+
 _HELD: dict[tuple[str, int], list] = {}
 _HELD_GUARD = threading.Lock()
 

@@ -19,6 +19,15 @@ from softnash_study.storage.layout import (
 )
 
 
+def is_hdf5(path: Path) -> bool:
+    """True for a readable file that starts with the HDF5 signature."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(8) == HDF5_SIGNATURE
+    except OSError:
+        return False
+
+
 def _sniff_not_hdf5(path: Path) -> bool:
     try:
         with open(path, "rb") as fh:
