@@ -95,6 +95,11 @@ def test_the_simulator_knows_no_session():
     assert _violations({"simulator"}, {"session", "cli"}) == []
 
 
+def test_the_simulator_knows_no_device():
+    """The simulated world (simulator/world.py) is the simulator's own; the sim device wraps it, not the reverse."""
+    assert _violations({"simulator"}, {"devices"}) == []
+
+
 def test_storage_knows_neither_sessions_nor_analysis():
     assert _violations({"storage"}, {"session", "analysis", "simulator", "cli"}) == []
 

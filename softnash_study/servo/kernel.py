@@ -21,6 +21,7 @@ Equations (per batch member ``b``; see servo/step.py)::
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -37,6 +38,32 @@ PO_E, PO_E_MIN, PO_E_PREV, PO_P_PREV, PO_F_PREV, PO_FPC_PREV, PO_DISSIPATED, PO_
 PO_ROWS = 9
 #: below this relative speed (m/s) the controller adds nothing (no motion, no power)
 PC_MIN_SPEED_M_S = 1e-9
+
+
+class ServoArrays(NamedTuple):
+    """A :class:`~softnash_study.servo.step.ServoStep`'s arrays and bounds, as a compiled step loop takes them
+    (:func:`~softnash_study.simulator.kernels.run_steps`; views of the step's own buffers: the loop writes
+    ``F``, ``fc``, ``uh``, ``flags``, ``fault`` and ``po`` in place)."""
+
+    c: np.ndarray  # (L, B, 3) open-loop target term of the current chunk
+    G_e: np.ndarray  # (B, 3, 6) acts on [q; q'] (the target term)
+    G_s: np.ndarray  # (B, 3, 6) acts on the measured [p; p']
+    fade: np.ndarray  # (N,) force envelope w[k]
+    base_flags: np.ndarray  # (N,) uint8: the fade bit
+    max_force: float
+    max_f2: float
+    max_v2: float
+    k_uh: np.ndarray  # (B,)
+    F: np.ndarray  # (B, 3) force sent
+    fc: np.ndarray  # (B, 3) controller output
+    uh: np.ndarray  # (B, 3) human command
+    flags: np.ndarray  # (B,) uint8 this step's clip/fault bits
+    fault: np.ndarray  # (B,) bool
+    pmode: int  # passivity: 0 off, 1 observe, 2 control
+    q: np.ndarray  # (B, N, 3) the target path (the passivity observer's frame)
+    qd: np.ndarray  # (B, N, 3) the target velocity
+    po: np.ndarray  # (B, PO_ROWS, 3) the passivity observer's state
+    pc: np.ndarray  # (2,) the passivity controller's [T, alpha_max]
 
 
 @njit(cache=True, nogil=True)

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from softnash_study.records import FLAG_FADING, FLAG_LATE
-from softnash_study.servo.kernel import PO_F_PREV, PO_FPC_PREV, servo_kernel, target_term_kernel
+from softnash_study.servo.kernel import PO_F_PREV, PO_FPC_PREV, ServoArrays, servo_kernel, target_term_kernel
 from softnash_study.servo.passivity import new_state, passivity_mode, trial_attrs
 
 
@@ -165,6 +165,19 @@ class ServoStep:
     def passivity_attrs(self, b: int, flags: np.ndarray) -> dict:
         """Trial attributes of the passivity observer of member ``b`` (``flags``: its recorded flags)."""
         return trial_attrs(self.passivity, self.po[b], flags)
+
+    def kernel_arrays(self) -> ServoArrays:
+        """This step's buffers for a compiled step loop (:func:`~softnash_study.simulator.kernels.run_steps`)."""
+        return ServoArrays(c=self._c, G_e=self.G_e, G_s=self.G_s, fade=self.fade, base_flags=self.base_flags,
+                           max_force=self.max_force, max_f2=self.max_f2, max_v2=self.max_v2, k_uh=self.k_uh_1d,
+                           F=self.force, fc=self.force_command, uh=self.human_command, flags=self.flags,
+                           fault=self.fault, pmode=self.pmode, q=self.q, qd=self.qd, po=self.po, pc=self.pc)
+
+    def chunk_at(self, k: int) -> tuple[int, int]:
+        """``(start, end)``: the target-term chunk holding step ``k``, computed first if needed."""
+        if not 0 <= k - self._c_start < self.chunk:
+            self._target_term(k)
+        return self._c_start, self._c_start + self.chunk
 
     def _target_term(self, k: int) -> None:
         """``c[j] = G_e [q; q']`` for the chunk starting at ``k``."""

@@ -2,7 +2,7 @@
 
 :func:`simulate_batch` runs many trials as one batch through the same
 :class:`~softnash_study.servo.step.ServoStep` that a hardware session uses, with
-:class:`~softnash_study.devices.sim.SimWorld` as the device.  A trial gives identical
+:class:`~softnash_study.simulator.world.SimWorld` as the device.  A trial gives identical
 samples alone or inside any batch (every random stream belongs to its trial).
 """
 
@@ -18,11 +18,10 @@ from softnash_study.clock import now_iso
 from softnash_study.config.protocol import LoadedProtocol, Protocol
 from softnash_study.config.targets import generate_target
 from softnash_study.control.modes import ModeGains, StudyGains, compute_gains
-from softnash_study.devices.sim import SimWorld, chunk_length, sensor_window
 from softnash_study.errors import InputError
 from softnash_study.records import FLAG_DEVIATING, FLAG_FAULT, TrialRecord
 from softnash_study.servo.step import ServoStep
-from softnash_study.simulator.kernels import run_steps
+from softnash_study.simulator.kernels import Recording, run_steps
 from softnash_study.simulator.participant import (  # noqa: F401  (participant_seed: the session's import until it asks the factory)
     ParticipantParams,
     draw_participant,
@@ -31,6 +30,7 @@ from softnash_study.simulator.participant import (  # noqa: F401  (participant_s
     prepare_operator_trial,
     true_plant,
 )
+from softnash_study.simulator.world import SimWorld, chunk_length, sensor_window
 
 
 @dataclass(frozen=True)
@@ -112,26 +112,17 @@ def simulate_batch(protocol: Protocol, specs: Sequence[TrialSpec], *, gains: Opt
                      window=sensor_window(protocol), dt=dt, dtype=dtype)
     servo = ServoStep.for_protocol(protocol, G=np.array(G), k_uh=np.array(k_uh), target=Q, target_velocity=QD,
                                    record_human_command=False)
-    force = np.zeros((n, B, 3), dtype=dtype)
-    force_cmd = np.zeros((n, B, 3), dtype=dtype)
-    flags = np.zeros((n, B), dtype=np.uint8)
-    q = protocol.device.sim.quantization_m
-    step_flags = np.zeros(B, dtype=np.uint8)
-    sums = np.zeros((B, 3))
+    rec = Recording(force=np.zeros((n, B, 3), dtype=dtype), force_cmd=np.zeros((n, B, 3), dtype=dtype),
+                    flags=np.zeros((n, B), dtype=np.uint8), target=Q, sums=np.zeros((B, 3)))
+    plant, servo_arrays = world.kernel_arrays(), servo.kernel_arrays()
     k = 0
     next_report = progress_every
     while k < n:
         # chunk boundaries: the participant's open-loop force, the servo's target term
-        if k - world._chunk_start >= world.chunk:
-            world._start_chunk(k)
-        if k - servo._c_start >= servo.chunk:
-            servo._target_term(k)
-        k1 = min(n, world._chunk_start + world.chunk, servo._c_start + servo.chunk, next_report)
-        run_steps(k, k1, servo._c, servo._c_start, world.F_ol, world._chunk_start, world._noise, world._noisy, q,
-                  world.ring, world.WT, world.xu, world._m, world.state, servo.G_s, servo.fade, servo.max_force,
-                  servo.max_f2, servo.max_v2, servo.k_uh_1d, servo.force, servo.force_command, servo.human_command, step_flags, servo.fault,
-                  servo.base_flags, world.env, world.any_env, world.K_co, world.AB, world.human_force_hist, force,
-                  force_cmd, flags, Q, sums, servo.pmode, QD, servo.po, servo.pc)
+        w_start, w_end = world.chunk_at(k)
+        c_start, c_end = servo.chunk_at(k)
+        k1 = min(n, w_end, c_end, next_report)
+        run_steps(k, k1, c_start, w_start, servo_arrays, plant, rec)
         if progress is not None and k1 == next_report:
             progress(progress_every * B)
         if k1 >= next_report:
@@ -139,6 +130,7 @@ def simulate_batch(protocol: Protocol, specs: Sequence[TrialSpec], *, gains: Opt
         k = k1
     if progress is not None and n % progress_every:
         progress((n % progress_every) * B)
+    force, force_cmd, flags, sums = rec.force, rec.force_cmd, rec.flags, rec.sums
     faulted = (flags & FLAG_FAULT) != 0
     aborted_at = np.where(faulted.any(axis=0), faulted.argmax(axis=0), -1)
     ended = now_iso()

@@ -18,7 +18,7 @@ BalancedScore is normalised over a set of trials, from these per-trial RMS and c
 values (:func:`softnash_study.analysis.metrics.balanced_scores`).
 
 The sensor noise is drawn inside the loop from the trial's own generator, row by row:
-the same stream, value for value, as ``SimWorld`` draws a chunk at a time.
+the same stream, value for value, as :class:`~softnash_study.simulator.world.SimWorld` draws a chunk at a time.
 """
 
 from __future__ import annotations
@@ -31,24 +31,26 @@ import numpy as np
 from numba import njit
 
 from softnash_study.control.modes import StudyGains, compute_gains
-from softnash_study.devices.sim import SimWorld, chunk_length, sensor_window
 from softnash_study.errors import InputError
 from softnash_study.servo.kernel import servo_kernel, target_term_kernel
 from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
 from softnash_study.simulator.participant import draw_participant, human_gains, true_plant
 from softnash_study.servo.step import ServoStep
 from softnash_study.simulator.batch import TrialSpec, trial_inputs
+from softnash_study.simulator.world import SimWorld, chunk_length, sensor_window
 
 #: history rows beyond the participant's longest look-back and one chunk (a slide every ~this many steps)
 WINDOW_SLACK = 2048
 
 
 @njit(cache=True, nogil=True)
-def metrics_kernel(n, gens, noisy, noise_scale, q_step, ring, WT, xu, m, state, hist, F_ol, L, D, x0, pred, K_h,
-                   drive_c, xi_c, offset_c, factor, noise_ratio, lag_a, F_vol, env, k_co, target, target_velocity,
-                   G_e, c, c_len, G_s, fade, max_force, max_f2, max_v2, k_uh, F, fc, uh, step_flags, fault, K_co, AB, noise, out,
-                   pmode, po, pc):
+def metrics_kernel(n, gens, noise_scale, servo, c_len, plant, who, L, noise, out):
     """Run a batch of ``B`` trials for ``n`` steps; ``out`` (B, 5) gets ``S_e, S_c, S_a, N_used, N_kept`` per trial.
+
+    ``servo`` (:class:`~softnash_study.servo.kernel.ServoArrays`, target-term chunks of ``c_len`` steps),
+    ``plant`` (:class:`~softnash_study.simulator.kernels.PlantArrays`, participant chunks of ``L`` steps)
+    and ``who`` (:class:`~softnash_study.simulator.kernels.ParticipantArrays`) are the batch's world and
+    servo step; ``gens`` the trials' sensor generators, ``noise`` (B, 6) this step's noise row.
 
     Per step ``k`` exactly what ``SimWorld`` + ``ServoStep`` + ``run_steps`` do: the participant
     chunk every ``L`` steps, the target term every ``c_len`` steps, the noise row
@@ -63,6 +65,10 @@ def metrics_kernel(n, gens, noisy, noise_scale, q_step, ring, WT, xu, m, state, 
     ``ring`` (B, W, 3) and ``WT`` are the velocity estimator's last ``W`` measured positions and
     ``W T`` (:func:`~softnash_study.simulator.kernels.measure_kernel`).
     """
+    xu, m, state, hist, F_ol, ring, WT = plant.xu, plant.m, plant.state, plant.hist, plant.F_ol, plant.ring, plant.WT
+    noisy, q_step, K_co, AB = plant.noisy, plant.q, plant.K_co, plant.AB
+    D, env, target, target_velocity = who.D, who.env, servo.q, servo.qd
+    c, F, fault = servo.c, servo.F, servo.fault
     B = xu.shape[0]
     R = state.shape[0]
     d_max = 0
@@ -85,11 +91,10 @@ def metrics_kernel(n, gens, noisy, noise_scale, q_step, ring, WT, xu, m, state, 
                         for i in range(6):
                             state[r, b, i] = state[keep - base + r, b, i]
                 base = keep
-            participant_chunk_kernel(k, n_l, state, D, x0, pred, K_h, drive_c, xi_c, offset_c, factor,
-                                     noise_ratio, lag_a, F_vol, env, k_co, target, F_ol, hist, base)
+            participant_chunk_kernel(k, n_l, who, state, F_ol, hist, base)
             w_start = k
         if k - c_start >= c_len:
-            target_term_kernel(G_e, target, target_velocity, k, min(c_len, n - k), c)
+            target_term_kernel(servo.G_e, target, target_velocity, k, min(c_len, n - k), c)
             c_start = k
         if noisy:
             for b in range(B):
@@ -97,8 +102,9 @@ def metrics_kernel(n, gens, noisy, noise_scale, q_step, ring, WT, xu, m, state, 
                 for i in range(6):
                     noise[b, i] = g.standard_normal() * noise_scale[i]
         measure_kernel(xu, noise, noisy, q_step, k, ring, WT, m, state[k - base])
-        servo_kernel(m, G_s, c[k - c_start], fade[k], max_force, max_f2, max_v2, k_uh, False, F, fc, uh, step_flags,
-                     fault, pmode, target, target_velocity, k, po, pc)
+        servo_kernel(m, servo.G_s, c[k - c_start], servo.fade[k], servo.max_force, servo.max_f2, servo.max_v2,
+                     servo.k_uh, False, F, servo.fc, servo.uh, servo.flags, fault, servo.pmode, target,
+                     target_velocity, k, servo.po, servo.pc)
         deviating = False
         for b in range(B):
             if env[b, k] != 0.0:
@@ -180,7 +186,6 @@ def _scratch(B: int, n: int) -> _Scratch:
 def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[TrialSums]:
     sensor = protocol.device.sim
     noise_scale = np.array([sensor.position_noise_m] * 3 + [sensor.velocity_noise_m_s] * 3)
-    noisy = bool(sensor.position_noise_m > 0 or sensor.velocity_noise_m_s > 0)
     B = len(specs)
     sc = _scratch(B, n)
     ops, G, k_uh = [], [], []
@@ -211,12 +216,8 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[Tria
                                    record_human_command=False)
     gens = tuple(np.random.default_rng(op.sensor_seed) for op in ops)
     sums = sc.sums
-    metrics_kernel(n, gens, noisy, noise_scale, sensor.quantization_m, world.ring, world.WT, world.xu, world._m,
-                   world.state, world.human_force_hist, world.F_ol, world.chunk, world.D, world.x0_position, world.pred, world.K_h, world.drive_c,
-                   world.xi_c, world.offset_c, world.factor, world.noise_ratio, world.lag_a, world.F_vol, world.env,
-                   world.k_co, sc.Q, sc.QD, servo.G_e, servo._c, servo.chunk, servo.G_s, servo.fade, servo.max_force,
-                   servo.max_f2, servo.max_v2, servo.k_uh_1d, servo.force, servo.force_command, servo.human_command,
-                   servo.flags, servo.fault, world.K_co, world.AB, sc.noise, sums, servo.pmode, servo.po, servo.pc)
+    metrics_kernel(n, gens, noise_scale, servo.kernel_arrays(), servo.chunk, world.kernel_arrays(),
+                   world.participant_arrays(), world.chunk, sc.noise, sums)
     dt = protocol.trial.dt
     res = []
     for b in range(B):

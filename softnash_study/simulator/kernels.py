@@ -6,7 +6,13 @@ batch of one (:class:`~softnash_study.devices.sim.SimDevice`); the batch simulat
 :func:`~softnash_study.servo.kernel.servo_kernel`, for many steps and trials without
 returning to Python.  No fast-math, so a trial gives bit-identical samples through either path.
 
-Equations (per batch member ``b``; see devices/sim.py)::
+The loops take the simulator's state as a few named groups of arrays (views of the
+world's own buffers, written in place): :class:`PlantArrays` (sensor and plant),
+:class:`ParticipantArrays` (the simulated participant of each trial), :class:`Recording`
+(what the study simulator records) and the servo's
+:class:`~softnash_study.servo.kernel.ServoArrays`.
+
+Equations (per batch member ``b``; see simulator/world.py)::
 
     sensor: s = [p_m; v_m],  p_m = Q(p + n_p),  Q(x) = q rint(x / q)
             v_m[k] = (p_m[k] - p_m[k-W]) / (W T) + n_v    the SDK's windowed estimate
@@ -16,11 +22,61 @@ Equations (per batch member ``b``; see devices/sim.py)::
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from softnash_study.servo.kernel import servo_kernel
+
+
+class PlantArrays(NamedTuple):
+    """A :class:`~softnash_study.simulator.world.SimWorld`'s sensor and plant (views: the loops advance ``xu``,
+    fill ``m``, ``ring``, ``state`` and ``hist`` in place)."""
+
+    F_ol: np.ndarray  # (L, B, 3) the participant's open-loop force of the current chunk
+    noise: np.ndarray  # (L, B, 6) the sensor noise of the current chunk
+    noisy: bool
+    q: float  # position quantisation step, m (0: none)
+    ring: np.ndarray  # (B, W, 3) the velocity estimator's last W measured positions
+    WT: float  # the estimator's window W T, s
+    xu: np.ndarray  # (B, 9) [x; u]: the true state and the total force on the stylus
+    m: np.ndarray  # (B, 6) this step's measurement
+    state: np.ndarray  # (R, B, 6) recorded measurement [p, p'] (R rows: the trial, or a sliding window)
+    env: np.ndarray  # (B, N) deviation envelope e[k]
+    any_env: np.ndarray  # (N,) bool: some trial deviates at step k
+    K_co: np.ndarray  # (B, 3, 6) co-contraction [k_co I, b_co I]
+    AB: np.ndarray  # (B, 6, 9) the exact ZOH [A | B] of each trial's plant
+    hist: np.ndarray  # (R, B, 3) the participant's force
+
+
+class ParticipantArrays(NamedTuple):
+    """The simulated participant of each trial of a batch, as :func:`participant_chunk_kernel` takes it."""
+
+    D: np.ndarray  # (B,) int: perception delay, steps
+    x0: np.ndarray  # (B, 3) start position (perceived before the first delay has passed)
+    pred: np.ndarray  # (B,) anticipation a D, s
+    K_h: np.ndarray  # (B, 3, 6) the human player's feedback gain
+    drive_c: np.ndarray  # (B, N_c, 3) coarse drive (feedforward and remnant)
+    xi_c: np.ndarray  # (B, N_c, 3) coarse motor-noise draws
+    offset_c: np.ndarray  # (B, N_c, 3) coarse deliberate offset d
+    factor: int  # servo samples per coarse sample
+    noise_ratio: np.ndarray  # (B,) sigma_m
+    lag_a: np.ndarray  # (B,) neuromuscular lag a_nm
+    F_vol: np.ndarray  # (B, 3) the lag's state, carried from chunk to chunk
+    env: np.ndarray  # (B, N) deviation envelope
+    k_co: np.ndarray  # (B,) co-contraction stiffness
+    target: np.ndarray  # (B, N, 3) the target path q
+
+
+class Recording(NamedTuple):
+    """What the study simulator records beyond the plant's history, and the summary sums."""
+
+    force: np.ndarray  # (N, B, 3) force sent
+    force_cmd: np.ndarray  # (N, B, 3) controller output
+    flags: np.ndarray  # (N, B) uint8
+    target: np.ndarray  # (B, N, 3)
+    sums: np.ndarray  # (B, 3): sum ||p - q||^2, sum max(0, -F . p'), sum ||F||
 
 
 @njit(cache=True, nogil=True)
@@ -61,7 +117,6 @@ def measure_kernel(xu, noise, noisy, q, k, ring, WT, m, state_row):
             state_row[b, 3 + i] = v
 
 
-
 @njit(cache=True, nogil=True)
 def advance_kernel(F, F_ol, env, k, deviating, K_co, AB, xu, hist_row):
     """Integrate the plant one step with the fixture force ``F`` and the participant's force.
@@ -91,21 +146,25 @@ def advance_kernel(F, F_ol, env, k, deviating, K_co, AB, xu, hist_row):
             xu[b, i] = tmp[i]
 
 
-
 @njit(cache=True, nogil=True)
-def run_steps(k0, k1, c_chunk, c_start, F_ol, w_start, noise, noisy, q, ring, WT, xu, m, state, G_s, fade,
-              max_force, max_f2, max_v2, k_uh, F, fc, uh, step_flags, fault, base_flags, env, any_env, K_co, AB,
-              hist, force, force_cmd, flags, target, sums, pmode, target_velocity, po, pc):
-    """Steps ``k0 .. k1-1`` of a batch (within one servo chunk and one participant chunk).
+def run_steps(k0, k1, c_start, w_start, servo, plant, rec):
+    """Steps ``k0 .. k1-1`` of a batch (within one servo chunk starting at ``c_start`` and one
+    participant chunk starting at ``w_start``): measure, servo step, record, advance.
 
-    ``sums`` (B, 3) accumulates, from the samples as recorded, ``sum ||p - q||^2``,
-    ``sum max(0, -F . p')`` and ``sum ||F||`` (the metrics of the simulator's summary table).
+    ``servo`` is a :class:`~softnash_study.servo.kernel.ServoArrays`, ``plant`` a :class:`PlantArrays`,
+    ``rec`` a :class:`Recording`; ``rec.sums`` (B, 3) accumulates, from the samples as recorded,
+    ``sum ||p - q||^2``, ``sum max(0, -F . p')`` and ``sum ||F||`` (the simulator's summary table).
     """
+    F, fc = servo.F, servo.fc
+    force, force_cmd, flags, target, sums = rec.force, rec.force_cmd, rec.flags, rec.target, rec.sums
+    state = plant.state
     any_fault = False
     for k in range(k0, k1):
-        measure_kernel(xu, noise[k - w_start], noisy, q, k, ring, WT, m, state[k])
-        if servo_kernel(m, G_s, c_chunk[k - c_start], fade[k], max_force, max_f2, max_v2, k_uh, False, F, fc, uh,
-                        step_flags, fault, pmode, target, target_velocity, k, po, pc):
+        measure_kernel(plant.xu, plant.noise[k - w_start], plant.noisy, plant.q, k, plant.ring, plant.WT, plant.m,
+                       state[k])
+        if servo_kernel(plant.m, servo.G_s, servo.c[k - c_start], servo.fade[k], servo.max_force, servo.max_f2,
+                        servo.max_v2, servo.k_uh, False, F, fc, servo.uh, servo.flags, servo.fault, servo.pmode,
+                        servo.q, servo.qd, k, servo.po, servo.pc):
             any_fault = True
         for b in range(F.shape[0]):
             e2 = 0.0
@@ -119,20 +178,19 @@ def run_steps(k0, k1, c_chunk, c_start, F_ol, w_start, noise, noisy, q, ring, WT
                 fr = float(force[k, b, i])
                 fv += fr * float(state[k, b, 3 + i])
                 f2 += fr * fr
-            flags[k, b] = base_flags[k] | step_flags[b]
+            flags[k, b] = servo.base_flags[k] | servo.flags[b]
             sums[b, 0] += e2
             if fv < 0.0:
                 sums[b, 1] -= fv
             sums[b, 2] += math.sqrt(f2)
-        advance_kernel(F, F_ol[k - w_start], env, k, any_env[k], K_co, AB, xu, hist[k])
+        advance_kernel(F, plant.F_ol[k - w_start], plant.env, k, plant.any_env[k], plant.K_co, plant.AB, plant.xu,
+                       plant.hist[k])
     return any_fault
 
 
-
 @njit(cache=True, nogil=True)
-def participant_chunk_kernel(k, L, state, D, x0, pred, K_h, drive_c, xi_c, offset_c, factor, noise_ratio, lag_a,
-                             F_vol, env, k_co, target, F_ol, hist, base):
-    """The simulated participant's open-loop force for steps ``k .. k+L-1`` (see devices/sim.py).
+def participant_chunk_kernel(k, L, who, state, F_ol, hist, base):
+    """The simulated participant's open-loop force for steps ``k .. k+L-1`` (see simulator/world.py).
 
     Per trial ``b`` and step ``t``, from the history ``D_b`` steps back (the start state before it)::
 
@@ -145,8 +203,11 @@ def participant_chunk_kernel(k, L, state, D, x0, pred, K_h, drive_c, xi_c, offse
     ``d`` interpolated linearly, ``xi`` held).  ``F_ol`` (L, B, 3) and ``hist[k:k+L]`` receive the
     result; ``F_vol`` (B, 3) carries the lag's state from chunk to chunk.  Row ``r`` of ``state``
     and ``hist`` holds step ``base + r`` (``base = 0``: the whole trial's history; the metrics-only
-    fast path keeps a sliding window of the last steps).
+    fast path keeps a sliding window of the last steps).  ``who`` is a :class:`ParticipantArrays`.
     """
+    D, x0, pred, K_h, F_vol, env, target = who.D, who.x0, who.pred, who.K_h, who.F_vol, who.env, who.target
+    drive_c, xi_c, offset_c, factor, noise_ratio, lag_a, k_co = (who.drive_c, who.xi_c, who.offset_c, who.factor,
+                                                                  who.noise_ratio, who.lag_a, who.k_co)
     n_c = drive_c.shape[1]
     M = factor
     ph = np.empty(3)

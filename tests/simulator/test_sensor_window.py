@@ -21,7 +21,8 @@ from softnash_study.config.protocol import LoadedProtocol, parse_protocol
 from softnash_study.config.targets import generate_target
 from softnash_study.control.dynamics import stylus_model
 from softnash_study.control.modes import compute_gains
-from softnash_study.devices.sim import SimDevice, SimWorld, chunk_length
+from softnash_study.devices.sim import SimDevice
+from softnash_study.simulator.world import SimWorld, chunk_length
 from softnash_study.servo.trial import StopFlag, run_trial
 from softnash_study.simulator.batch import TrialContext, TrialSpec, simulate_batch, simulate_single
 from softnash_study.simulator.fastpath import simulate_metrics
