@@ -159,15 +159,34 @@ def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath
     if stream is not None and pushed < m:
         stream.push_block(pushed, m, timestamps, pos, vel, q, frc, hcm, flags)
     ended = now_iso()
-    time_axis = np.arange(m) * dt
-    ts = timestamps[:m]
-    samples = {"time": time_axis, "timestamps": ts.copy(), "position": pos[:m].copy(), "velocity": vel[:m].copy(),
-               "target": q[:m].copy(), "target_velocity": qd[:m].copy(), "force": frc[:m].copy(),
-               "force_command": fcm[:m].copy(), "human_command": hcm[:m].copy(), "flags": flags[:m].copy()}
+    samples = _samples(m, dt, timestamps, rec, q, qd, flags, ori, btn, abort)
+    attrs = _attrs(samples, n=n, abort=abort, realtime=realtime, pacer=pacer, applied=applied, servo=servo,
+                   forces_off=forces_off)
+    if com_rate is not None and error is None:
+        attrs["device_com_rate_hz"] = float(com_rate())
+    record = TrialRecord(trial_index=trial_index, mode=mode.name, kind=mode.kind,
+                         tau=math.nan if mode.tau is None else mode.tau, seed=seed, complete=(m == n and not abort),
+                         started=started, ended=ended, sample_rate_hz=tr.sample_rate_hz, samples=samples, attrs=attrs)
+    return TrialOutcome(record=record, error=error, realtime=applied, forces_off=forces_off)
+
+
+def _samples(m: int, dt: float, timestamps, rec: dict, q, qd, flags, ori, btn, abort: str) -> dict:
+    """The first ``m`` recorded rows as the trial's samples (copies); the last one flagged when a fault,
+    a device error or a force-off ended the trial."""
+    samples = {"time": np.arange(m) * dt, "timestamps": timestamps[:m].copy(), "position": rec["position"][:m].copy(),
+               "velocity": rec["velocity"][:m].copy(), "target": q[:m].copy(), "target_velocity": qd[:m].copy(),
+               "force": rec["force"][:m].copy(), "force_command": rec["force_command"][:m].copy(),
+               "human_command": rec["human_command"][:m].copy(), "flags": flags[:m].copy()}
     if ori is not None:
         samples["orientation"], samples["button"] = ori[:m].copy(), btn[:m].copy()
     if abort and m > 0:
         samples["flags"][m - 1] |= FLAG_FAULT if abort.startswith(("fault", "device", "forces")) else 0
+    return samples
+
+
+def _attrs(samples: dict, *, n: int, abort: str, realtime: bool, pacer, applied: dict, servo: ServoStep,
+           forces_off: Optional[ForcesOff]) -> dict:
+    """The trial's attributes: why it ended, its timing, the real-time settings applied, passivity, saturation."""
     summary = timing_summary(samples["timestamps"], (samples["flags"] & FLAG_LATE) != 0)
     attrs = {"abort_reason": abort, "n_samples_planned": n, "realtime": bool(realtime),
              "reanchors": 0 if pacer is None else pacer.reanchors, **summary.as_attrs(),
@@ -177,12 +196,7 @@ def run_trial(*, device, protocol: Protocol, mode: ModeGains, target: TargetPath
              "forces_off_cause": "" if forces_off is None else forces_off.cause}
     if forces_off is not None:
         attrs["forces_off_detected_s"] = float(forces_off.detected_at)  # clock of `timestamps` (monotonic)
-    if com_rate is not None and error is None:
-        attrs["device_com_rate_hz"] = float(com_rate())
-    record = TrialRecord(trial_index=trial_index, mode=mode.name, kind=mode.kind,
-                         tau=math.nan if mode.tau is None else mode.tau, seed=seed, complete=(m == n and not abort),
-                         started=started, ended=ended, sample_rate_hz=tr.sample_rate_hz, samples=samples, attrs=attrs)
-    return TrialOutcome(record=record, error=error, realtime=applied, forces_off=forces_off)
+    return attrs
 
 
 def _off_reason(exc: ForcesOff) -> str:
