@@ -64,6 +64,18 @@ def trial_inputs(protocol: Protocol, mode: ModeGains, params: ParticipantParams,
     return target, op
 
 
+@dataclass
+class _Inputs:
+    """Per trial of a batch: the participant's trial, the mode's gains, the target path (Q, QD: (B, N, 3))."""
+
+    ops: list
+    G: list
+    k_uh: list
+    Q: np.ndarray
+    QD: np.ndarray
+    params: dict  # participant seed -> ParticipantParams
+
+
 def simulate_batch(protocol: Protocol, specs: Sequence[TrialSpec], *, gains: Optional[StudyGains] = None,
                    n_samples: Optional[int] = None, dtype=np.float32,
                    progress: Optional[Callable[[int], None]] = None, progress_every: int = 2000,
@@ -79,46 +91,60 @@ def simulate_batch(protocol: Protocol, specs: Sequence[TrialSpec], *, gains: Opt
     if not specs:
         return []
     gains = gains or compute_gains(protocol)
-    dt = protocol.trial.dt
     n = int(n_samples or protocol.trial.n_samples)
+    inp = _batch_inputs(protocol, specs, gains, n, dtype)
+    started = now_iso()
+    world = SimWorld(trials=inp.ops, target=inp.Q, sensor=protocol.device.sim, n_samples=n,
+                     chunk=chunk_length(protocol), window=sensor_window(protocol), dt=protocol.trial.dt, dtype=dtype)
+    servo = ServoStep.for_protocol(protocol, G=np.array(inp.G), k_uh=np.array(inp.k_uh), target=inp.Q,
+                                   target_velocity=inp.QD, record_human_command=False)
+    rec = Recording(force=np.zeros((n, len(specs), 3), dtype=dtype), force_cmd=np.zeros((n, len(specs), 3), dtype=dtype),
+                    flags=np.zeros((n, len(specs)), dtype=np.uint8), target=inp.Q, sums=np.zeros((len(specs), 3)))
+    _run(world, servo, rec, n, progress, progress_every)
+    ended = now_iso()
+    rec.flags[...] |= (world.env.T > 0).astype(np.uint8) * np.uint8(FLAG_DEVIATING)
+    return [_record(protocol, gains, s, b, inp, world, servo, rec, n, dtype, started, ended, summaries)
+            for b, s in enumerate(specs)]
+
+
+def _batch_inputs(protocol: Protocol, specs: Sequence[TrialSpec], gains: StudyGains, n: int, dtype) -> _Inputs:
+    """Each trial's participant (drawn once per participant), human gains (once per participant and mode),
+    target path and prepared trial."""
     B = len(specs)
-    params_cache: dict[int, ParticipantParams] = {}
+    inp = _Inputs(ops=[], G=[], k_uh=[], Q=np.zeros((B, n, 3), dtype=dtype), QD=np.zeros((B, n, 3), dtype=dtype),
+                  params={})
     plants: dict[int, tuple] = {}
     khs: dict[tuple, np.ndarray] = {}
-    ops, G, k_uh = [], [], []
-    Q = np.zeros((B, n, 3), dtype=dtype)  # targets, per trial contiguous
-    QD = np.zeros((B, n, 3), dtype=dtype)
     for b, s in enumerate(specs):
         try:
             mg = gains.mode(s.mode)
         except KeyError:
             raise InputError(f"mode {s.mode!r} is not in the protocol (modes: {', '.join(protocol.mode_names)})") from None
-        if s.participant_seed not in params_cache:
-            params_cache[s.participant_seed] = draw_participant(protocol.population, s.participant_seed)
-            plants[s.participant_seed] = true_plant(protocol, params_cache[s.participant_seed])
-        params = params_cache[s.participant_seed]
+        if s.participant_seed not in inp.params:
+            inp.params[s.participant_seed] = draw_participant(protocol.population, s.participant_seed)
+            plants[s.participant_seed] = true_plant(protocol, inp.params[s.participant_seed])
+        params = inp.params[s.participant_seed]
         kh_key = (s.participant_seed, s.mode)
         if kh_key not in khs:
             khs[kh_key] = human_gains(protocol, params, mg, plant=plants[s.participant_seed])
         target, op = trial_inputs(protocol, mg, params, s.trial_seed, n, plant=plants[s.participant_seed],
                                   K_h=khs[kh_key])
-        Q[b] = target.position
-        QD[b] = target.velocity
-        ops.append(op)
-        G.append(mg.G)
-        k_uh.append(mg.k_uh)
-    started = now_iso()
-    world = SimWorld(trials=ops, target=Q, sensor=protocol.device.sim, n_samples=n, chunk=chunk_length(protocol),
-                     window=sensor_window(protocol), dt=dt, dtype=dtype)
-    servo = ServoStep.for_protocol(protocol, G=np.array(G), k_uh=np.array(k_uh), target=Q, target_velocity=QD,
-                                   record_human_command=False)
-    rec = Recording(force=np.zeros((n, B, 3), dtype=dtype), force_cmd=np.zeros((n, B, 3), dtype=dtype),
-                    flags=np.zeros((n, B), dtype=np.uint8), target=Q, sums=np.zeros((B, 3)))
+        inp.Q[b] = target.position
+        inp.QD[b] = target.velocity
+        inp.ops.append(op)
+        inp.G.append(mg.G)
+        inp.k_uh.append(mg.k_uh)
+    return inp
+
+
+def _run(world: SimWorld, servo: ServoStep, rec: Recording, n: int, progress, progress_every: int) -> None:
+    """The compiled step loop, a stretch at a time: up to the next participant chunk, target-term chunk or
+    progress report."""
+    B = rec.sums.shape[0]
     plant, servo_arrays = world.kernel_arrays(), servo.kernel_arrays()
     k = 0
     next_report = progress_every
     while k < n:
-        # chunk boundaries: the participant's open-loop force, the servo's target term
         w_start, w_end = world.chunk_at(k)
         c_start, c_end = servo.chunk_at(k)
         k1 = min(n, w_end, c_end, next_report)
@@ -130,58 +156,61 @@ def simulate_batch(protocol: Protocol, specs: Sequence[TrialSpec], *, gains: Opt
         k = k1
     if progress is not None and n % progress_every:
         progress((n % progress_every) * B)
-    force, force_cmd, flags, sums = rec.force, rec.force_cmd, rec.flags, rec.sums
-    faulted = (flags & FLAG_FAULT) != 0
-    aborted_at = np.where(faulted.any(axis=0), faulted.argmax(axis=0), -1)
-    ended = now_iso()
-    flags |= (world.env.T > 0).astype(np.uint8) * np.uint8(FLAG_DEVIATING)
-    time = np.arange(n) * dt
-    out = []
-    for b, s in enumerate(specs):
-        m = n if aborted_at[b] < 0 else aborted_at[b] + 1
-        mg = gains.mode(s.mode)
-        # views into the batch's arrays (no copies: a large study stays within its memory budget)
-        samples = {
-            "time": time[:m],
-            "timestamps": time[:m],
-            "position": world.position[:m, b],
-            "velocity": world.velocity[:m, b],
-            "target": Q[b, :m],
-            "target_velocity": QD[b, :m],
-            "force": force[:m, b],
-            "force_command": force_cmd[:m, b],
-            "human_command": (k_uh[b] * world.velocity[:m, b]).astype(dtype),  # u_h = k_uh p' (as in ServoStep)
-            "flags": flags[:m, b],
-            "human_force": world.human_force_hist[:m, b],
-        }
-        op = ops[b]
-        attrs = {
-            "simulated": True,
-            "abort_reason": "" if aborted_at[b] < 0 else "fault: non-finite value or velocity limit",
-            "n_samples_planned": n,
-            "deviation_onsets_s": np.array([d.onset_s for d in op.deviations]),
-            "deviation_durations_s": np.array([d.duration_s for d in op.deviations]),
-            "human_K_h": np.asarray(op.K_h),
-            **params_cache[s.participant_seed].as_attrs(),
-            **servo.passivity_attrs(b, flags[:m, b]),
-        }
-        if summaries is not None:
-            if m == n:  # the loop's own sums over the samples as recorded
-                assist = sums[b, 2] * dt
-                summaries.append({"rms_mm": float(np.sqrt(sums[b, 0] / n) * 1e3), "conflict_J": float(sums[b, 1] * dt),
-                                  "assist_Ns": float(assist),
-                                  "nfi": float(sums[b, 1] * dt / assist) if assist > 0 else math.nan})
-            else:
-                from softnash_study.analysis.metrics import trial_metrics
 
-                tm = trial_metrics(samples, dt=dt)
-                summaries.append({"rms_mm": tm.rms_mm, "conflict_J": tm.conflict_J, "assist_Ns": tm.assist_Ns,
-                                  "nfi": tm.nfi})
-        out.append(TrialRecord(trial_index=s.trial_index, mode=s.mode, kind=mg.kind,
-                               tau=math.nan if mg.tau is None else mg.tau, seed=s.trial_seed,
-                               complete=bool(aborted_at[b] < 0), started=started, ended=ended,
-                               sample_rate_hz=protocol.trial.sample_rate_hz, samples=samples, attrs=attrs))
-    return out
+
+def _record(protocol: Protocol, gains: StudyGains, s: TrialSpec, b: int, inp: _Inputs, world: SimWorld,
+            servo: ServoStep, rec: Recording, n: int, dtype, started: str, ended: str,
+            summaries: Optional[list]) -> TrialRecord:
+    """Trial ``b`` of the batch as a record: views into the batch's arrays (no copies: a large study stays
+    within its memory budget), up to and including its first fault."""
+    dt = protocol.trial.dt
+    faulted = (rec.flags[:, b] & FLAG_FAULT) != 0
+    m = int(faulted.argmax()) + 1 if faulted.any() else n
+    mg = gains.mode(s.mode)
+    time = np.arange(m) * dt
+    samples = {
+        "time": time,
+        "timestamps": time,
+        "position": world.position[:m, b],
+        "velocity": world.velocity[:m, b],
+        "target": inp.Q[b, :m],
+        "target_velocity": inp.QD[b, :m],
+        "force": rec.force[:m, b],
+        "force_command": rec.force_cmd[:m, b],
+        "human_command": (inp.k_uh[b] * world.velocity[:m, b]).astype(dtype),  # u_h = k_uh p' (as in ServoStep)
+        "flags": rec.flags[:m, b],
+        "human_force": world.human_force_hist[:m, b],
+    }
+    op = inp.ops[b]
+    attrs = {
+        "simulated": True,
+        "abort_reason": "fault: non-finite value or velocity limit" if faulted.any() else "",
+        "n_samples_planned": n,
+        "deviation_onsets_s": np.array([d.onset_s for d in op.deviations]),
+        "deviation_durations_s": np.array([d.duration_s for d in op.deviations]),
+        "human_K_h": np.asarray(op.K_h),
+        **inp.params[s.participant_seed].as_attrs(),
+        **servo.passivity_attrs(b, rec.flags[:m, b]),
+    }
+    if summaries is not None:
+        summaries.append(_summary(rec.sums[b], samples, m, n, dt))
+    return TrialRecord(trial_index=s.trial_index, mode=s.mode, kind=mg.kind,
+                       tau=math.nan if mg.tau is None else mg.tau, seed=s.trial_seed,
+                       complete=not faulted.any(), started=started, ended=ended,
+                       sample_rate_hz=protocol.trial.sample_rate_hz, samples=samples, attrs=attrs)
+
+
+def _summary(sums: np.ndarray, samples: dict, m: int, n: int, dt: float) -> dict:
+    """``{rms_mm, conflict_J, assist_Ns, nfi}`` of one trial: the loop's own sums over the samples as recorded,
+    or, for a trial that ended early, the metrics of its samples."""
+    if m == n:
+        assist = sums[2] * dt
+        return {"rms_mm": float(np.sqrt(sums[0] / n) * 1e3), "conflict_J": float(sums[1] * dt),
+                "assist_Ns": float(assist), "nfi": float(sums[1] * dt / assist) if assist > 0 else math.nan}
+    from softnash_study.analysis.metrics import trial_metrics
+
+    tm = trial_metrics(samples, dt=dt)
+    return {"rms_mm": tm.rms_mm, "conflict_J": tm.conflict_J, "assist_Ns": tm.assist_Ns, "nfi": tm.nfi}
 
 
 def simulate_single(loaded_protocol: LoadedProtocol, *, mode: str, duration_s: Optional[float] = None,
