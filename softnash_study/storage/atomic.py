@@ -79,6 +79,19 @@ class FolderSyncError(OSError):
     """The new file is in place, but its folder could not be fsynced (the rename may not survive a power cut)."""
 
 
+def _umask() -> int:
+    """The process's umask (read from /proc where it can be, without changing it; else set and restored)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def _new_tmp(path: Path) -> Path:
     fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
@@ -104,8 +117,8 @@ def atomic_write(path: PathLike, write: Callable[[Path], None], *, tmp: Optional
     """Put a complete new ``path`` in place, or leave ``path`` as it was; returns ``path``.
 
     ``write(tmp)`` writes the whole content to the temporary file ``tmp`` and closes it:
-    by default a new unique ``.<name>.XXXXXXXX.tmp`` beside ``path`` (created with mode
-    ``0600``; ``mode`` sets the new file's permission bits); a caller that holds the
+    by default a new unique ``.<name>.XXXXXXXX.tmp`` beside ``path``, which gets a normal new file's
+    mode (``0666`` less the umask; ``mode`` sets other permission bits); a caller that holds the
     file's lock may name its own (storage: ``<file>.tmp``, replaced if stale; the display:
     a name ending in ``.png``).  Then ``tmp`` is fsynced and renamed over ``path``
     (``overwrite``) or hard-linked to it, which fails with :class:`FileExistsError` rather
@@ -117,6 +130,8 @@ def atomic_write(path: PathLike, write: Callable[[Path], None], *, tmp: Optional
     path = Path(path)
     if tmp is None:
         tmp = _new_tmp(path)
+        if mode is None:
+            mode = 0o666 & ~_umask()  # mkstemp makes 0600
     else:
         tmp = Path(tmp)
         _unlink_quiet(tmp)

@@ -5,6 +5,7 @@ never replaces a file, even one created between the caller's check and the write
 from __future__ import annotations
 
 import ast
+import os
 from pathlib import Path
 
 import pytest
@@ -39,6 +40,16 @@ def test_the_new_content_is_in_place_whole(tmp_path):
     assert f.read_bytes() == b"new\r\nline" and _leftovers(tmp_path, {"a.txt"}) == set()
     atomic_write_text(tmp_path / "sub" / "b.txt", "x")  # the folder is created
     assert (tmp_path / "sub" / "b.txt").read_text() == "x"
+
+
+def test_a_new_file_gets_a_normal_files_mode(tmp_path):
+    """Not mkstemp's 0600: exports, reports and figures are files the team shares."""
+    old = os.umask(0o027)
+    try:
+        atomic_write_text(tmp_path / "report.md", "x")
+    finally:
+        os.umask(old)
+    assert ((tmp_path / "report.md").stat().st_mode & 0o777) == 0o640
 
 
 def test_no_overwrite_refuses_a_file_created_meanwhile(tmp_path):

@@ -4,7 +4,6 @@ naming the field and its line for every error), and matching a schedule to its p
 from __future__ import annotations
 
 import json
-import os
 import re
 from collections import Counter
 from pathlib import Path
@@ -107,8 +106,7 @@ def write_schedule(schedule: Schedule, path: Union[str, Path], *, force: bool = 
 
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        # mkstemp makes 0600; give a normal file's mode
-        atomic_write(path, lambda tmp: tmp.write_bytes(data), overwrite=force, mode=0o666 & ~_umask())
+        atomic_write(path, lambda tmp: tmp.write_bytes(data), overwrite=force)
     except FileExistsError:
         raise ScheduleError(exists) from None
     except FolderSyncError as exc:
@@ -116,12 +114,6 @@ def write_schedule(schedule: Schedule, path: Union[str, Path], *, force: bool = 
     except OSError as exc:
         raise StorageError(f"{path}: cannot write schedule: {exc.strerror or exc}") from None
     return path
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
 
 
 # --------------------------------------------------------------------------- YAML in
