@@ -39,11 +39,10 @@ sys.path.insert(0, str(ROOT))
 from softnash_study.config.protocol import load_protocol  # noqa: E402
 from softnash_study.config.targets import generate_target  # noqa: E402
 from softnash_study.control import compute_gains  # noqa: E402
-from softnash_study.devices.sim import SimDevice, chunk_length  # noqa: E402
+from softnash_study.devices.sim import SimDevice  # noqa: E402
 from softnash_study.servo.pacer import Pacer, realtime_section, timing_summary  # noqa: E402
 from softnash_study.servo.trial import StopFlag, run_trial  # noqa: E402
-from softnash_study.simulator.batch import TrialContext  # noqa: E402
-from softnash_study.simulator.participant import draw_participant, prepare_operator_trial  # noqa: E402
+from softnash_study.devices.base import TrialContext  # noqa: E402
 
 
 def bare_loop(n: int, dt: float) -> np.ndarray:
@@ -60,10 +59,8 @@ def bare_loop(n: int, dt: float) -> np.ndarray:
 def servo_trial(p, mode, n: int, seed: int, publish=None, streams=None):
     g = compute_gains(p).mode(mode)
     target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt, seed=seed)
-    params = draw_participant(p.population, seed)
-    op = prepare_operator_trial(protocol=p, params=params, mode=g, target=target, trial_seed=seed)
     with SimDevice(max_force_N=p.safety.max_force_N, protocol=p, participant_seed=seed, clock=time.perf_counter) as dev:
-        dev.prepare_trial(TrialContext(operator=op, target=target.position, n_samples=n, chunk=chunk_length(p)))
+        dev.prepare_trial(TrialContext(target=target, mode=g, seed=seed, n_samples=n))
         stream = None if streams is None else streams.trial(dev, n_samples=n, trial=1, mode=mode, seed=seed)
         out = run_trial(device=dev, protocol=p, mode=g, target=target, trial_index=1, seed=seed, realtime=True,
                         stop=StopFlag(), publish=publish, stream=stream)

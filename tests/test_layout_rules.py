@@ -85,6 +85,11 @@ def test_the_rules_see_the_imports():
     assert any(i.module == "devices.sim" and _room(i.target) == "simulator" for i in ALL_IMPORTS)
 
 
+def test_session_never_imports_the_simulator():
+    """The sim device owns its simulated participant; the session only hands a device the target and the mode."""
+    assert _violations({"session"}, {"simulator"}) == []
+
+
 def test_the_hardware_loop_loads_no_simulator_code():
     """servo/ and the real devices (everything in devices/ but sim.py) never import simulator/."""
     assert _violations({"servo", "devices"}, {"simulator"}, except_modules={"devices.sim"}) == []

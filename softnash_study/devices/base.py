@@ -28,7 +28,6 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from softnash_study.devices.factory import device_class  # noqa: F401  (the session's import until it uses make_device)
 from softnash_study.errors import DeviceError, InputError
 
 @dataclass
@@ -162,8 +161,8 @@ class Device(ABC):
             raise DeviceError(f"{self.backend}: device is not open")
         return self._info
 
-    def prepare_trial(self, context: Any) -> None:
-        """Hook called before each trial with the trial's context (target path, mode gains).
+    def prepare_trial(self, context: Optional["TrialContext"]) -> None:
+        """Hook called before each trial with the trial's :class:`TrialContext` (target path, mode gains, seed).
 
         The simulator uses it to brief its simulated participant; the Omega.6 checks its status
         and turns forces back on after a watchdog force-off.
@@ -201,6 +200,19 @@ class Device(ABC):
 
     @abstractmethod
     def _write(self, force: np.ndarray) -> None: ...
+
+
+@dataclass(frozen=True)
+class TrialContext:
+    """What a device is told before a trial (:meth:`Device.prepare_trial`): the trial's target path
+    (:class:`~softnash_study.config.targets.TargetPath`), the mode's gains
+    (:class:`~softnash_study.control.modes.ModeGains`), the trial seed and its length.  The session
+    hands every device only this; the sim device builds its simulated participant's trial from it."""
+
+    target: Any
+    mode: Any
+    seed: int
+    n_samples: int
 
 
 @dataclass(frozen=True)

@@ -14,16 +14,18 @@ from typing import Optional
 import numpy as np
 
 from softnash_study.control.estimator import DEFAULT_VELOCITY_WINDOW_S, window_samples
-from softnash_study.devices.base import Device, DeviceInfo, force_bound
+from softnash_study.devices.base import Device, DeviceInfo, TrialContext, force_bound
 from softnash_study.errors import DeviceError
-from softnash_study.simulator.participant import participant_seed
-from softnash_study.simulator.world import SimWorld, chunk_length, sensor_window  # noqa: F401  (chunk_length: the session's import)
+from softnash_study.simulator.participant import draw_participant, participant_seed, prepare_operator_trial
+from softnash_study.simulator.world import SimWorld, chunk_length, sensor_window
 
 
 class SimDevice(Device):
     """The simulator behind the Device interface (a batch of one).
 
-    Without a trial context (``prepare_trial``) nobody holds the stylus: it is the bare
+    Its simulated participant is the one the study simulator draws for the same participant ID
+    (``participant_seed``); :meth:`prepare_trial` builds that person's trial from the target, the mode
+    and the trial seed.  Without a trial context (``prepare_trial(None)``, or before any) nobody holds the stylus: it is the bare
     mass-damper of the protocol's stylus model (0.3 kg, 2 N s/m without a protocol), moved
     only by the forces sent to it.  With one, the simulated participant tracks that
     trial's target.  ``last_force`` is the last force the device received.
@@ -53,6 +55,7 @@ class SimDevice(Device):
         self.participant_seed = int(participant_seed)
         self.last_force = np.zeros(3)
         self._world: Optional[SimWorld] = None
+        self._params = None  # the simulated participant, drawn at the first trial
         self._k = 0
         self._n = 0
         from softnash_study.config.protocol import as_vector3
@@ -79,16 +82,25 @@ class SimDevice(Device):
     def _close(self) -> None:
         self._world = None
 
-    def prepare_trial(self, context) -> None:
-        """``context``: an object with ``operator`` (OperatorTrial), ``target`` (N, 3), ``n_samples``, ``chunk``."""
-        if getattr(context, "operator", None) is None:
+    def prepare_trial(self, context: Optional[TrialContext]) -> None:
+        """Brief the simulated participant for this trial (target path, mode, trial seed); ``None``: let go.
+
+        The participant is drawn from the protocol's population with ``participant_seed`` once, at the
+        first trial (:meth:`from_protocol` derives the seed from the participant ID as the study simulator
+        does), and tracks each trial's target in that trial's mode."""
+        if context is None:
             self._world = None  # nobody holds the stylus
             return
-        if self.protocol is None:
+        p = self.protocol
+        if p is None:
             raise DeviceError("sim: a protocol is needed to simulate a participant")
-        self._world = SimWorld(trials=[context.operator], target=np.asarray(context.target)[None],
-                                 sensor=self.protocol.device.sim, n_samples=context.n_samples, chunk=context.chunk,
-                                 window=sensor_window(self.protocol), dt=self.protocol.trial.dt)
+        if self._params is None:
+            self._params = draw_participant(p.population, self.participant_seed)
+        op = prepare_operator_trial(protocol=p, params=self._params, mode=context.mode, target=context.target,
+                                    trial_seed=context.seed)
+        self._world = SimWorld(trials=[op], target=np.asarray(context.target.position)[None], sensor=p.device.sim,
+                               n_samples=context.n_samples, chunk=chunk_length(p), window=sensor_window(p),
+                               dt=p.trial.dt)
         self._k = 0
         self._n = context.n_samples
 

@@ -45,7 +45,6 @@ class Session:
     gains: Any = None
     device: Any = None
     display: Any = None
-    params: Any = None  # the simulated participant (sim backend)
     info: Any = None  # the open device's DeviceInfo
     streams: Any = None  # the session's SessionStreams (LSL, or a do-nothing stand-in)
     participant_info: Any = None  # storage.ParticipantInfo of a new session's form (stored with the file)

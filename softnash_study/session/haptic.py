@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 
 from softnash_study.clock import now_iso
-from softnash_study.config.device import CALIBRATION_TIMEOUT_S, STATUS_PERIOD_S
 from softnash_study.config.protocol import LoadedProtocol
 from softnash_study.config.start import GoToStart
 from softnash_study.errors import ForcesOff, InputError, SessionInterrupted, SoftNashError
@@ -32,28 +31,16 @@ def open_device(name: str, loaded: LoadedProtocol, pid: str, display, *, ui: Ses
     """The session's device, not yet opened.  The Omega.6 in a participant session needs its watchdog
     (``--no-watchdog``: a warning instead) and, when uncalibrated, waits for the experimenter (interactive)
     or refuses (scripted)."""
-    from softnash_study.devices.base import device_class
-    from softnash_study.simulator.batch import participant_seed
+    from softnash_study.devices.base import OpenPolicy
+    from softnash_study.devices.factory import backend, make_device
 
-    p = loaded.protocol
-    cls = device_class(name)
-    if name == "sim":
-        return cls(max_force_N=p.safety.max_force_N, protocol=p, participant_seed=participant_seed(p.study.seed, pid))
-    if name == "omega6":
-        o = p.device.omega6
-        if no_watchdog:
-            ui.experimenter("Warning: --no-watchdog: the device watchdog is not required; a host stall would leave "
-                            "the last force on the handle")
-        return cls(max_force_N=p.safety.max_force_N, index=o.index, gravity_compensation=o.gravity_compensation,
-                   watchdog_ms=o.watchdog_ms, watchdog_required=not no_watchdog, brakes_on_close=o.brakes_on_close,
-                   calibration="wait" if interactive else "refuse",
-                   calibration_timeout_s=o.calibration_timeout_s or CALIBRATION_TIMEOUT_S,
-                   velocity_window_ms=p.device.velocity_window, status_period_s=o.status_period_s or STATUS_PERIOD_S,
-                   period_s=p.trial.dt, on_message=ui.experimenter)
-    if name == "mouse":  # the pointer in the participant window drives the cursor
-        ws = p.safety.workspace
-        return cls(max_force_N=p.safety.max_force_N, display=display, workspace_min=ws.min_m, workspace_max=ws.max_m)
-    return cls(max_force_N=p.safety.max_force_N)
+    if no_watchdog and backend(name).physical:
+        ui.experimenter("Warning: --no-watchdog: the device watchdog is not required; a host stall would leave "
+                        "the last force on the handle")
+    opening = OpenPolicy(watchdog_required=not no_watchdog, calibration="wait" if interactive else "refuse",
+                         on_message=ui.experimenter)
+    # the sim device draws its simulated participant from the ID; the mouse reads the participant window
+    return make_device(name, loaded.protocol, participant=pid, display=display, opening=opening)
 
 
 def provenance(backend: str, info) -> dict[str, Any]:

@@ -137,7 +137,7 @@ def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
 
 def _setup(opts: SessionOptions, ui: SessionUI, stop) -> tuple[Session, object]:
     """Everything checked before anything is written: protocol, device name, folders, answers."""
-    from softnash_study.devices.base import device_class
+    from softnash_study.devices.factory import device_class
     from softnash_study.questionnaires import ScriptedAnswers, load_questionnaires
     from softnash_study.session.streaming import SessionStreams
     from softnash_study.tuning import refuse_adaptive
@@ -262,12 +262,8 @@ def _estimate(s: Session, opts: SessionOptions, new: bool) -> list[str]:
 
 
 def _open(s: Session, opts: SessionOptions):
-    """The simulated participant, the servo kernels warmed, the participant window and the device (not yet open)."""
-    from softnash_study.simulator.batch import participant_seed
-    from softnash_study.simulator.participant import draw_participant
-
+    """The servo kernels warmed, the participant window and the device (not yet open)."""
     p = s.p
-    s.params = draw_participant(p.population, participant_seed(p.study.seed, s.pid)) if s.backend == "sim" else None
     haptic.warm_up(s.ui, p, s.gains.modes[0])  # no compilation, no long collection once forces are on
     s.display = start_display(opts, p, s.hardware, s.backend == "mouse", s.ui)
     s.device = haptic.open_device(s.backend, s.loaded, s.pid, s.display, ui=s.ui, interactive=s.interactive,

@@ -91,22 +91,18 @@ def finish_open_questionnaires(s: Session) -> None:
 
 
 def prepare(s: Session, nxt, *, protocol=None):
-    """The trial's target and simulated operator; the device briefed (the Omega.6 checks its
-    status: forces it turned off come back on as :func:`haptic.prepare_device` says).
-    ``protocol``: a practice trial's (its own duration), else the session's."""
+    """The trial's target; the device briefed with it, the mode and the seed (the sim device's participant
+    takes them up; the Omega.6 checks its status: forces it turned off come back on as
+    :func:`haptic.prepare_device` says).  ``protocol``: a practice trial's (its own duration), else the session's."""
     from softnash_study.config.targets import generate_target
-    from softnash_study.devices.sim import chunk_length
-    from softnash_study.simulator.batch import TrialContext
-    from softnash_study.simulator.participant import prepare_operator_trial
+    from softnash_study.devices.base import TrialContext
 
     p = protocol or s.p
     mg = s.gains.mode(nxt.mode)
     n = p.trial.n_samples
     target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt, seed=nxt.seed)
-    op = None if s.params is None else prepare_operator_trial(protocol=p, params=s.params, mode=mg, target=target,
-                                                              trial_seed=nxt.seed)
-    haptic.prepare_device(s.ui, s.device, TrialContext(operator=op, target=target.position, n_samples=n,
-                                                       chunk=chunk_length(p)), interactive=s.interactive)
+    haptic.prepare_device(s.ui, s.device, TrialContext(target=target, mode=mg, seed=nxt.seed, n_samples=n),
+                          interactive=s.interactive)
     return mg, target
 
 

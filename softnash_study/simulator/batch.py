@@ -22,11 +22,10 @@ from softnash_study.errors import InputError
 from softnash_study.records import FLAG_DEVIATING, FLAG_FAULT, TrialRecord
 from softnash_study.servo.step import ServoStep
 from softnash_study.simulator.kernels import Recording, run_steps
-from softnash_study.simulator.participant import (  # noqa: F401  (participant_seed: the session's import until it asks the factory)
+from softnash_study.simulator.participant import (
     ParticipantParams,
     draw_participant,
     human_gains,
-    participant_seed,
     prepare_operator_trial,
     true_plant,
 )
@@ -42,16 +41,6 @@ class TrialSpec:
     trial_index: int  # 1-based position in the schedule
     mode: str
     trial_seed: int
-
-
-@dataclass
-class TrialContext:
-    """What a device's ``prepare_trial`` receives (the simulator uses ``operator``)."""
-
-    operator: object
-    target: np.ndarray  # (N, 3) the trial's target path
-    n_samples: int
-    chunk: int
 
 
 def trial_inputs(protocol: Protocol, mode: ModeGains, params: ParticipantParams, trial_seed: int, n: int, *,

@@ -97,3 +97,29 @@ def test_the_mouse_maps_into_the_protocols_workspace(quick_yaml):
     dev = factory.make_device("mouse", p)
     assert dev.workspace_min.tolist() == list(p.safety.workspace.min_m)
     assert dev.workspace_max.tolist() == list(p.safety.workspace.max_m)
+
+
+def test_the_sim_device_builds_its_participants_trial_from_the_target_and_the_mode(quick_yaml):
+    """The session hands the device only a TrialContext; the trial equals the study simulator's for that ID."""
+    import numpy as np
+
+    from softnash_study.config.targets import generate_target
+    from softnash_study.control.modes import compute_gains
+    from softnash_study.devices.base import TrialContext
+    from softnash_study.servo.trial import StopFlag, run_trial
+    from softnash_study.simulator.batch import TrialSpec, simulate_batch
+    from softnash_study.simulator.participant import participant_seed
+
+    p = load_protocol(quick_yaml).protocol
+    n = 800
+    p = p.model_copy(update={"trial": p.trial.model_copy(update={"duration_s": n / p.trial.sample_rate_hz})})
+    mode = compute_gains(p).mode(p.mode_names[-1])
+    target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt, seed=9)
+    with factory.make_device("sim", p, participant="P07") as dev:
+        dev.prepare_trial(TrialContext(target=target, mode=mode, seed=9, n_samples=n))
+        out = run_trial(device=dev, protocol=p, mode=mode, target=target, trial_index=1, seed=9, realtime=False,
+                        stop=StopFlag())
+    ref = simulate_batch(p, [TrialSpec("P07", participant_seed(p.study.seed, "P07"), 1, mode.name, 9)],
+                         n_samples=n, dtype=np.float64)[0]
+    for k in ("position", "velocity", "force", "flags"):
+        assert np.array_equal(out.record.samples[k], ref.samples[k]), k

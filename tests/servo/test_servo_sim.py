@@ -12,12 +12,13 @@ from hypothesis import strategies as st
 from softnash_study.config.protocol import load_protocol
 from softnash_study.config.targets import generate_target
 from softnash_study.control import compute_gains
-from softnash_study.devices.sim import SimDevice, chunk_length
+from softnash_study.devices.sim import SimDevice
 from softnash_study.records import FLAG_CLIPPED, FLAG_DEVIATING, FLAG_FADING, FLAG_FAULT
 from softnash_study.servo.step import ServoStep, clip_force, fade_envelope
 from softnash_study.servo.trial import StopFlag, run_trial
-from softnash_study.simulator.batch import TrialContext, TrialSpec, simulate_batch, simulate_single
-from softnash_study.simulator.participant import draw_participant, prepare_operator_trial
+from softnash_study.devices.base import TrialContext
+from softnash_study.simulator.batch import TrialSpec, simulate_batch, simulate_single
+from softnash_study.simulator.participant import draw_participant
 
 
 @pytest.fixture(scope="module")
@@ -154,11 +155,9 @@ def test_device_path_equals_batch_simulator(quick, gains):
     p_short = p.model_copy(update={"trial": p.trial.model_copy(update={"duration_s": n / p.trial.sample_rate_hz})})
     mg = gains.mode("NASH_2")
     ref = simulate_batch(p, [TrialSpec("P", 12, 2, "NASH_2", 6)], n_samples=n, dtype=np.float64)[0]
-    params = draw_participant(p.population, 12)
     target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt, seed=6)
-    op = prepare_operator_trial(protocol=p, params=params, mode=mg, target=target, trial_seed=6)
     with SimDevice(max_force_N=p.safety.max_force_N, protocol=p_short, participant_seed=12) as dev:
-        dev.prepare_trial(TrialContext(operator=op, target=target.position, n_samples=n, chunk=chunk_length(p)))
+        dev.prepare_trial(TrialContext(target=target, mode=mg, seed=6, n_samples=n))  # the device draws participant 12
         out = run_trial(device=dev, protocol=p_short, mode=mg, target=target, trial_index=2, seed=6, realtime=False,
                         stop=StopFlag())
     for k in ("position", "velocity", "force", "force_command", "human_command", "flags", "target"):

@@ -22,9 +22,10 @@ from softnash_study.config.targets import generate_target
 from softnash_study.control.dynamics import stylus_model
 from softnash_study.control.modes import compute_gains
 from softnash_study.devices.sim import SimDevice
-from softnash_study.simulator.world import SimWorld, chunk_length
+from softnash_study.simulator.world import SimWorld
 from softnash_study.servo.trial import StopFlag, run_trial
-from softnash_study.simulator.batch import TrialContext, TrialSpec, simulate_batch, simulate_single
+from softnash_study.devices.base import TrialContext
+from softnash_study.simulator.batch import TrialSpec, simulate_batch, simulate_single
 from softnash_study.simulator.fastpath import simulate_metrics
 from softnash_study.simulator.participant import OperatorTrial, draw_participant, prepare_operator_trial
 
@@ -133,14 +134,12 @@ def test_after_a_trial_the_released_stylus_reads_rest_not_a_stale_window(gains_q
     n = 600
     p_short = p.model_copy(update={"trial": p.trial.model_copy(update={"duration_s": n * p.trial.dt})})
     target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt, seed=4)
-    op = prepare_operator_trial(protocol=p, params=draw_participant(p.population, 3), mode=g.mode("NONE"),
-                                target=target, trial_seed=4)
     pos, vel = np.zeros(3), np.zeros(3)
-    with SimDevice(max_force_N=p.safety.max_force_N, protocol=p_short) as dev:
+    with SimDevice(max_force_N=p.safety.max_force_N, protocol=p_short, participant_seed=3) as dev:
         for _ in range(30):  # the unheld stylus at rest at the origin, far from the trial's start
             dev.read(pos, vel)
             dev.send_force(np.zeros(3))
-        dev.prepare_trial(TrialContext(operator=op, target=target.position, n_samples=n, chunk=chunk_length(p)))
+        dev.prepare_trial(TrialContext(target=target, mode=g.mode("NONE"), seed=4, n_samples=n))
         out = run_trial(device=dev, protocol=p_short, mode=g.mode("NONE"), target=target, trial_index=1, seed=4,
                         realtime=False, stop=StopFlag())
         assert out.record.complete
