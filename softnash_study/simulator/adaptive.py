@@ -20,7 +20,8 @@ import numpy as np
 from softnash_study.config.protocol import Mode, Protocol
 from softnash_study.config.tuning import OBJECTIVE_METRICS, Tuning
 from softnash_study.errors import InputError
-from softnash_study.simulator.batch import TrialSpec, participant_seed, simulate_batch
+from softnash_study.simulator.batch import TrialSpec, simulate_batch
+from softnash_study.simulator.participant import participant_seed
 from softnash_study.tuning import objective, optimiser
 
 

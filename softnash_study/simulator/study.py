@@ -143,7 +143,8 @@ def _simulate_practice(p, rows, *, dtype, progress) -> dict[str, tuple[list, lis
     practice duration), with the participant's own seeds (``config.procedure.practice_seed``).
     """
     from softnash_study.config.procedure import practice_plan, practice_protocol
-    from softnash_study.simulator.batch import TrialSpec, participant_seed, simulate_batch
+    from softnash_study.simulator.batch import TrialSpec, simulate_batch
+    from softnash_study.simulator.participant import participant_seed
 
     fam = p.familiarization
     if fam is None:
@@ -167,7 +168,7 @@ def _simulated_info(p, pid: str):
     """A simulated participant's answers to the information form (marked simulated), or None."""
     from softnash_study.clock import now_iso
     from softnash_study.questionnaires.info import simulated_info
-    from softnash_study.simulator.batch import participant_seed
+    from softnash_study.simulator.participant import participant_seed
     from softnash_study.storage import ParticipantInfo
 
     form = p.participant_info
