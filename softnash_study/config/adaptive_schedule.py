@@ -12,7 +12,7 @@ import numpy as np
 
 from softnash_study import __version__
 from softnash_study.config.protocol import LoadedProtocol
-from softnash_study.config.schedule import (
+from softnash_study.config.schedule.design import (
     _KEY_TRIAL_SEEDS, ParticipantSchedule, Schedule, ScheduledTrial, distinct_seeds, participant_id,
 )
 from softnash_study.config.tuning import adaptive_order, schedule_mode_names

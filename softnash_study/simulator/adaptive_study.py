@@ -56,7 +56,8 @@ def _ratings(answers, names: list[str]):
 def _comparison(p, rows, runs, dtype) -> dict[str, list]:
     """The comparison trials of every participant (after the tuning trials), as one batch:
     {id: [(record, summary)]}."""
-    from softnash_study.simulator.batch import TrialSpec, participant_seed, simulate_batch
+    from softnash_study.simulator.batch import TrialSpec, simulate_batch
+    from softnash_study.simulator.participant import participant_seed
 
     n_tune = p.tuning.tuning_trials
     taus = sorted({r.recommendation.tau for r in runs})
