@@ -27,9 +27,9 @@ from softnash_study.clock import now_iso
 from softnash_study.errors import InputError, StorageError
 from softnash_study.records import QuestionnaireResult, TrialRecord, trial_key
 from softnash_study.storage.atomic import PathLike, participant_lock
-from softnash_study.storage.checks import _check_events, _check_iso, _check_questionnaires, _check_record
+from softnash_study.storage.checks import _check_iso, _check_questionnaires
 from softnash_study.storage.layout import (
-    ABORTED_NAME, AUTO, Event, _attrs_dict, _file_filters, _filters, _py, _set_attrs,
+    ABORTED_NAME, AUTO, Event, _attrs_dict, _file_filters, _py, _set_attrs,
 )
 
 __all__ = ["INFO_GROUP", "PRACTICE_ABORTED", "PRACTICE_GROUP", "ParticipantInfo", "PracticeState", "PracticeSlot",
@@ -195,15 +195,10 @@ def commit_practice(path: PathLike, record: TrialRecord, *,
     """Commit one practice trial (and optionally its questionnaires and events) in one commit, with the
     rules of :func:`~softnash_study.storage.commit_trial`: in place with the undo journal, a complete
     practice trial never stored twice, an incomplete earlier attempt moved to ``/practice_aborted``."""
-    from softnash_study.storage.write import _append_events, _commit, _require_file
+    from softnash_study.storage.write import _append_events, _checked_commit, _commit
 
     path = Path(path)
-    arrays = _check_record(record)
-    qs = _check_questionnaires(questionnaires, what="questionnaires")
-    evs = _check_events(events or [])
-    if compression != AUTO:
-        _filters(compression, compression_level)
-    _require_file(path)
+    arrays, qs, evs = _checked_commit(path, record, questionnaires, events, compression, compression_level)
     with participant_lock(path, timeout_s=5.0):
 
         def mutate(f: h5py.File) -> None:

@@ -329,6 +329,18 @@ def _require_file(path: Path) -> None:
         raise InputError(f"{path}: no such participant file (create it with create_participant_file)")
 
 
+def _checked_commit(path: Path, record, questionnaires, events, compression, compression_level):
+    """The checks before a trial's commit (trial or practice): record, questionnaires, events and
+    compression valid, the file there. Returns (arrays, questionnaires, events)."""
+    arrays = _check_record(record)
+    qs = _check_questionnaires(questionnaires, what="questionnaires")
+    evs = _check_events(events or [])
+    if compression != AUTO:
+        _filters(compression, compression_level)
+    _require_file(path)
+    return arrays, qs, evs
+
+
 def commit_trial(path: PathLike, record: TrialRecord, *,
                  questionnaires: Optional[dict[str, QuestionnaireResult]] = None,
                  keep_previous_attempt: bool = True, compression: Optional[str] = AUTO,
@@ -342,12 +354,7 @@ def commit_trial(path: PathLike, record: TrialRecord, *,
     freed.  ``compression="auto"`` uses the file's compression.
     """
     path = Path(path)
-    arrays = _check_record(record)
-    qs = _check_questionnaires(questionnaires, what="questionnaires")
-    evs = _check_events(events or [])
-    if compression != AUTO:
-        _filters(compression, compression_level)
-    _require_file(path)
+    arrays, qs, evs = _checked_commit(path, record, questionnaires, events, compression, compression_level)
     with participant_lock(path, timeout_s=5.0):
 
         def drop(f: h5py.File) -> list[str]:
