@@ -117,7 +117,7 @@ def atomic_write(path: PathLike, write: Callable[[Path], None], *, tmp: Optional
     """Put a complete new ``path`` in place, or leave ``path`` as it was; returns ``path``.
 
     ``write(tmp)`` writes the whole content to the temporary file ``tmp`` and closes it:
-    by default a new unique ``.<name>.XXXXXXXX.tmp`` beside ``path``, which gets a normal new file's
+    by default a new unique ``.<name>.<8 random characters>.tmp`` beside ``path``, which gets a normal new file's
     mode (``0666`` less the umask; ``mode`` sets other permission bits); a caller that holds the
     file's lock may name its own (storage: ``<file>.tmp``, replaced if stale; the display:
     a name ending in ``.png``).  Then ``tmp`` is fsynced and renamed over ``path``
