@@ -89,7 +89,8 @@ population: {}                  # simulated participants: defaults, see docs/sim
 tuning:                         # online tuning of tau per participant (docs/tuning.md)
   parameter:
     name: tau
-    range: [0.1, 20.0]          # the paper's modes span tau = 0 .. 8; 0.1 .. 20 on a log scale
+    range: [0.1, 12.0]          # the paper's modes span tau = 0 .. 8; from tau 13.8 up this fixture would
+                                # drive a released stylus (`softnash gains`), refused on the Omega.6
     log_scale: true             # softness acts multiplicatively (S tau against R_r)
     grid_points: 201            # the acquisition is maximised on this fixed grid
   tuning_trials: 10             # trials whose tau the optimiser chooses

@@ -411,7 +411,8 @@ class Protocol(_Model):
             if name in q[:j]:
                 raise ValueError(f"questionnaires[{j}].name: must be unique (also questionnaires[{q.index(name)}].name)")
         if self.tuning is not None:
-            self.tuning.check_against(mode_names=names, questionnaires=q)
+            practice = [t.mode for t in self.familiarization.trials] if self.familiarization is not None else []
+            self.tuning.check_against(mode_names=names, questionnaires=q, practice_modes=practice)
         check_against_modes(self.analysis, self.modes)
         return self
 

@@ -131,8 +131,14 @@ class Tuning(_Model):
             raise ValueError(f"baseline_trials must not exceed tuning_trials ({self.tuning_trials}), got {self.baseline_trials}")
         return self
 
-    def check_against(self, *, mode_names: list[str], questionnaires: list[str]) -> None:
+    def check_against(self, *, mode_names: list[str], questionnaires: list[str], practice_modes=()) -> None:
         """Cross-checks with the rest of the protocol (called by Protocol's validator)."""
+        from softnash_study.config.procedure import FIRST_SCHEDULED
+
+        for i, mode in enumerate(practice_modes):
+            if mode == FIRST_SCHEDULED:
+                raise ValueError(f"familiarization.trials[{i}].mode: first_scheduled is a tuning trial in an adaptive "
+                                 "protocol (its tau is chosen during the session); name one of the modes")
         for name in ADAPTIVE_MODES:
             if name in mode_names:
                 raise ValueError(f"modes: {name} is the name of the adaptive trials (tuning); rename the mode")

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Callable, Optional
 
+from softnash_study.session import adaptive
 from softnash_study.session.ui import SessionUI
 
 MENU = "[Enter] start, r N repeat trial N, s skip, u N undo skip, n note, p pause, q quit: "
@@ -50,6 +51,10 @@ def repeat(ui: SessionUI, path: Path, planned: list[tuple[str, int]], qnames: li
     data = storage.read_participant(path)
     if n is None or not 1 <= n <= len(planned) or data.trial(n) is None:
         ui.experimenter(f"nothing to repeat: trial {n} is not stored" if n else "no trial stored yet to repeat")
+        return False
+    refusal = adaptive.menu_refusal(path, planned, n, "repeat")
+    if refusal:
+        ui.experimenter(refusal)
         return False
     reason = ui.ask(f"reason for repeating trial {n}: ") or "repeated by the experimenter"
     key = f"{n:02d}_{planned[n - 1][0]}"
@@ -91,6 +96,10 @@ def unskip(ui: SessionUI, path: Path, planned, qnames, n: Optional[int]) -> bool
     st = _state(path, qnames)
     if st is None or n is None or n not in st.skipped:
         ui.experimenter(f"trial {n} is not skipped" if n else "u needs a trial number (u N)")
+        return False
+    refusal = adaptive.menu_refusal(path, planned, n, "unskip")
+    if refusal:
+        ui.experimenter(refusal)
         return False
     if not _confirm(ui, f"undo the skip of trial {n} ({ui.mode(planned[n - 1][0])}): it runs again in schedule order"):
         ui.experimenter("skip kept")

@@ -47,7 +47,7 @@ from softnash_study.clock import now_iso
 from softnash_study.config.protocol import load_protocol
 from softnash_study.control.modes import compute_gains
 from softnash_study.errors import InputError, SessionInterrupted, StorageError
-from softnash_study.session import haptic
+from softnash_study.session import adaptive, haptic
 from softnash_study.session.breaks import break_after_trial
 from softnash_study.session.context import Session, SessionResult
 from softnash_study.session.info import participant_info
@@ -111,6 +111,7 @@ def _check_stop(stop, where: str) -> None:
 def _run_session(opts: SessionOptions, ui: SessionUI, stop) -> SessionResult:
     """The steps of a session, in order (each checks before anything is written)."""
     s, folders = _setup(opts, ui, stop)
+    adaptive.check_hardware_range(s)
     new = not s.path.exists()
     if new:
         _new_session(s, opts, folders)
@@ -140,11 +141,9 @@ def _setup(opts: SessionOptions, ui: SessionUI, stop) -> tuple[Session, object]:
     from softnash_study.devices.factory import device_class
     from softnash_study.questionnaires import ScriptedAnswers, load_questionnaires
     from softnash_study.session.streaming import SessionStreams
-    from softnash_study.tuning import refuse_adaptive
 
     loaded = load_protocol(opts.protocol)
     p = loaded.protocol
-    refuse_adaptive(p, opts.protocol, "run")
     backend = opts.device or p.device.backend
     device_class(backend)  # an unknown --device is refused before anything is written
     folders = study_folders(loaded)
@@ -265,6 +264,8 @@ def _open(s: Session, opts: SessionOptions):
     """The servo kernels warmed, the participant window and the device (not yet open)."""
     p = s.p
     haptic.warm_up(s.ui, p, s.gains.modes[0])  # no compilation, no long collection once forces are on
+    if adaptive.is_adaptive(s):
+        adaptive.warm_up()  # nor the optimiser's first import and fit between two trials
     s.display = start_display(opts, p, s.hardware, s.backend == "mouse", s.ui)
     s.device = haptic.open_device(s.backend, s.loaded, s.pid, s.display, ui=s.ui, interactive=s.interactive,
                                   no_watchdog=opts.no_watchdog)
@@ -316,6 +317,7 @@ def _trials(s: Session) -> None:
                 continue
             if s.interactive and after_last_trial(s.ui, s.path, s.planned, s.qnames) == "again":
                 continue
+            adaptive.ensure_recommendation(s)  # an adaptive session without RECOMMENDED trials still stores it
             storage.append_events(s.path, [storage.Event(now_iso(), "finish", None, "")])
             return
         if s.interactive:

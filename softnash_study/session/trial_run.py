@@ -13,7 +13,7 @@ import contextlib
 from softnash_study.clock import now_iso
 from softnash_study.errors import DeviceError, SessionInterrupted, TrialAborted
 from softnash_study.records import QuestionnaireResult, TrialRecord
-from softnash_study.session import haptic
+from softnash_study.session import adaptive, haptic
 from softnash_study.session.context import Session
 from softnash_study.session.saving import save_answers, save_trial
 from softnash_study.session.summary import timing_text
@@ -90,15 +90,16 @@ def finish_open_questionnaires(s: Session) -> None:
             save_answers(s.path, idx, s.key(idx), scripted(s, idx, names), rescue_dir=s.rescue_dir)
 
 
-def prepare(s: Session, nxt, *, protocol=None):
+def prepare(s: Session, nxt, *, protocol=None, mode_gains=None):
     """The trial's target; the device briefed with it, the mode and the seed (the sim device's participant
     takes them up; the Omega.6 checks its status: forces it turned off come back on as
-    :func:`haptic.prepare_device` says).  ``protocol``: a practice trial's (its own duration), else the session's."""
+    :func:`haptic.prepare_device` says).  ``protocol``: a practice trial's (its own duration), else the session's;
+    ``mode_gains``: the trial's (an adaptive trial's ad-hoc mode), else the protocol mode's."""
     from softnash_study.config.targets import generate_target
     from softnash_study.devices.base import TrialContext
 
     p = protocol or s.p
-    mg = s.gains.mode(nxt.mode)
+    mg = mode_gains if mode_gains is not None else s.gains.mode(nxt.mode)
     n = p.trial.n_samples
     target = generate_target(target=p.target, workspace=p.safety.workspace, n_samples=n, dt=p.trial.dt, seed=nxt.seed)
     haptic.prepare_device(s.ui, s.device, TrialContext(target=target, mode=mg, seed=nxt.seed, n_samples=n),
@@ -203,7 +204,8 @@ def _report(s: Session, nxt, rec: TrialRecord) -> None:
 def run_scheduled_trial(s: Session, nxt) -> str:
     """Run trial ``nxt`` (a PlannedTrial) start to end: "done", or :data:`BACK_TO_MENU`;
     raises on a stop (see the runner)."""
-    mg, target = prepare(s, nxt)
+    mg, tuned = adaptive.trial_gains(s, nxt)  # a TUNE trial's tau is chosen here, from the file
+    mg, target = prepare(s, nxt, mode_gains=mg)
     _approach(s, nxt, target)
     s.ensure_file()  # the file exists from the first trial's start
     if s.display is not None:
@@ -214,6 +216,8 @@ def run_scheduled_trial(s: Session, nxt) -> str:
     with sigint_to_flag(s.stop):
         outcome = servo(s, nxt, mg, target)
         rec = annotate(s, outcome.record, mg)
+        if tuned is not None:
+            rec.attrs.update(tuned.attrs(rec))  # the choice and the objective's metrics, in the trial's commit
         if not rec.complete:
             return _stopped(s, nxt, rec, outcome)
         _report(s, nxt, rec)

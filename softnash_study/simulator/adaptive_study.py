@@ -18,25 +18,11 @@ from typing import Optional
 
 import numpy as np
 
-from softnash_study.clock import now_iso
 from softnash_study.config.protocol import Mode
 from softnash_study.config.tuning import RECOMMENDED_MODE, TUNE_MODE
 from softnash_study.errors import InputError
 from softnash_study.simulator.adaptive import tune_simulated
-
-
-def tuning_attrs(index: int, choice, row: dict) -> dict:
-    """The per-trial tuning record of TUNE trial ``index`` (1-based): the choice and the objective's metrics."""
-    return {"tuning_index": int(index), "tuning_method": str(choice.method),
-            "tuning_acquisition": float(choice.acquisition), "tuning_posterior_mean": float(choice.mean),
-            "tuning_posterior_sd": float(choice.sd), "tuning_rms_mm": float(row["rms_mm"]),
-            "tuning_conflict_J": float(row["conflict_J"]), "tuning_nfi": float(row["nfi"])}
-
-
-def recommendation_dict(rec, n_trials: int) -> dict:
-    """``/tuning`` of a participant file from an :class:`~softnash_study.tuning.optimiser.Recommendation`."""
-    return {"recommended_tau": rec.tau, "posterior_mean": rec.mean, "posterior_sd": rec.sd, "tau_low": rec.tau_low,
-            "tau_high": rec.tau_high, "tuning_trials": int(n_trials), "computed": now_iso()}
+from softnash_study.tuning.record import recommendation_dict, tuning_attrs
 
 
 def ratings_refusal(names: list[str]) -> InputError:

@@ -26,7 +26,8 @@ DEFAULT_GZIP_LEVEL = 4
 #: target size of one chunk of a sample dataset, bytes
 CHUNK_BYTES = 1 << 17
 EVENT_KINDS = ("note", "pause", "resume", "skip", "repeat", "abort", "resume_session", "unskip", "finish",
-               "questionnaire_interrupted", "recover", "break_start", "break_end", "skip_familiarization")
+               "questionnaire_interrupted", "recover", "break_start", "break_end", "skip_familiarization",
+               "recommendation")
 #: ``/events/trial_index`` value of an event that concerns no trial
 NO_TRIAL = -1
 QUESTIONNAIRE_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
