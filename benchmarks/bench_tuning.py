@@ -100,10 +100,15 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=2, help="target seeds per oracle point")
     ap.add_argument("--protocol", type=Path, default=ROOT / "protocols" / "softnash-adaptive.yaml")
     ap.add_argument("--figures", type=Path, default=None)
+    ap.add_argument("--range", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None,
+                    help="the tuned tau range instead of the protocol's (e.g. 0.1 20: past the range that is safe "
+                         "on the Omega.6, for the simulator only)")
     a = ap.parse_args()
     p = load_protocol(a.protocol).protocol
     t = p.tuning.model_copy(update={"objective": {"rms_mm": ObjectiveTerm(weight=1.0, scale=RMS_SCALE_MM),
                                                   "conflict_J": ObjectiveTerm(weight=1.0, scale=CONFLICT_SCALE_J)}})
+    if a.range is not None:
+        t = t.model_copy(update={"parameter": t.parameter.model_copy(update={"range": list(a.range)})})
     pids = [f"SIM{i:02d}" for i in range(1, a.participants + 1)]
     lo, hi = t.parameter.range
     taus = np.geomspace(lo, hi, a.grid) if t.parameter.log_scale else np.linspace(lo, hi, a.grid)
@@ -121,7 +126,8 @@ def main() -> None:
     t3 = time.perf_counter()
     best, worst = J.min(axis=1), J.max(axis=1)
     regret = {name: (v - best) / (worst - best) for name, v in scored.items()}
-    print(f"{len(pids)} participants, oracle grid {a.grid} taus x {a.seeds} seeds, {t.tuning_trials} tuning trials")
+    print(f"{len(pids)} participants, tau in [{lo:g}, {hi:g}], oracle grid {a.grid} taus x {a.seeds} seeds, "
+          f"{t.tuning_trials} tuning trials")
     print(f"{'participant':12s} {'oracle tau':>10s} {'tuner tau':>10s} [95 % range]      {'random tau':>10s} "
           f"{'regret tuner':>12s} {'random':>7s} {'tau=2':>7s}")
     for i, pid in enumerate(pids):

@@ -146,7 +146,8 @@ def ensure_recommendation(s) -> None:
     if s.streams is not None:
         s.streams.marker("recommendation", tuning_trials=len(taus))
     s.ui.experimenter("tuning done: " + (f"the recommendation from {len(taus)} trials is stored (hidden)"
-                                         if s.ui.blind else "recommended " + text))
+                                         if s.ui.blind else f"recommended tau {rec.tau:.3g} (95 % {rec.tau_low:.3g} "
+                                         f"to {rec.tau_high:.3g}) from {len(taus)} tuning trials"))
 
 
 def menu_refusal(path, planned, n: int, action: str) -> Optional[str]:

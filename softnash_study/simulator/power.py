@@ -170,6 +170,9 @@ def run_power(loaded, *, participants: Sequence[int], studies: int, out_dir: Pat
     from softnash_study.analysis.power_report import write_outputs
     from softnash_study.analysis.planned import planned_contrasts
 
+    if loaded.protocol.tuning is not None:
+        raise InputError(f"{loaded.path}: tuning: `softnash power` simulates studies of fixed modes, not adaptive "
+                         "ones (their TUNE trials); remove the tuning block to plan the fixed-mode study")
     ns = _check_args(participants, studies, alpha)
     seed = loaded.protocol.study.seed if seed is None else int(seed)
     if seed < 0:
