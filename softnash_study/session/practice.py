@@ -143,10 +143,11 @@ def run_practice_trial(s: Session, slot, n_planned: int) -> None:
     with sigint_to_flag(s.stop):  # a second Ctrl-C cannot abort the commit of the samples
         label = f"practice {slot.index}" + ("" if ui.blind else f" {slot.mode}")
         outcome = servo(s, slot, mg, target, protocol=p, label=label, streamed=False)
+        prepared = storage.prepare_commit(s.path, outcome.record)  # as a trial's (trial_run)
         rec = annotate(s, outcome.record, mg, streamed=False)
         reason = rec.attrs.get("abort_reason", "")
         events = [] if rec.complete else [storage.Event(now_iso(), "abort", None, f"{what} ({slot.mode}): {reason}")]
-        storage.commit_practice(s.path, rec, events=events)
+        storage.commit_practice(s.path, rec, events=events, prepared=prepared)
     s.streams.marker("practice_end", practice=slot.index, complete=bool(rec.complete), reason=str(reason))
     if not rec.complete:
         ui.experimenter(f"{what} stopped after {rec.n_samples} samples: {reason}; saved as incomplete")

@@ -27,15 +27,16 @@ def _rescued(exc: StorageError, path: Path, what: str, rescue_dir: Optional[Path
 
 
 def save_trial(path: Path, record: TrialRecord, *, questionnaires: Optional[dict[str, QuestionnaireResult]] = None,
-               events: Optional[list] = None, rescue_dir: Optional[Path] = None) -> None:
-    """Commit a trial (with its scripted answers and events), or keep it in a rescue file."""
+               events: Optional[list] = None, rescue_dir: Optional[Path] = None, prepared=None) -> None:
+    """Commit a trial (with its scripted answers and events), or keep it in a rescue file;
+    ``prepared``: its chunks filtered since the trial ended (``storage.prepare_commit``)."""
     from softnash_study import storage
 
     try:
-        storage.commit_trial(path, record, questionnaires=questionnaires, events=events)
+        storage.commit_trial(path, record, questionnaires=questionnaires, events=events, prepared=prepared)
     except StorageError as exc:
         raise _rescued(exc, path, f"trial {record.trial_index}", rescue_dir, record=record,
-                       questionnaires=questionnaires, events=events) from None
+                       questionnaires=questionnaires, events=events, prepared=prepared) from None
 
 
 def save_answers(path: Path, trial_index: int, key: str, results: dict[str, QuestionnaireResult], *,

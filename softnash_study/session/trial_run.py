@@ -168,13 +168,14 @@ def annotate(s: Session, rec: TrialRecord, mg, *, streamed: bool = True) -> Tria
     return rec
 
 
-def _stopped(s: Session, nxt, rec: TrialRecord, outcome) -> str:
+def _stopped(s: Session, nxt, rec: TrialRecord, outcome, prepared) -> str:
     """Commit an incomplete trial; raise what stopped it, or return :data:`BACK_TO_MENU` after a
     force-off in an interactive session (the menu, then the same trial again)."""
     from softnash_study import storage
 
     reason = rec.attrs.get("abort_reason", "")
-    save_trial(s.path, rec, events=[storage.Event(now_iso(), "abort", nxt.index, reason)], rescue_dir=s.rescue_dir)
+    save_trial(s.path, rec, events=[storage.Event(now_iso(), "abort", nxt.index, reason)], rescue_dir=s.rescue_dir,
+               prepared=prepared)
     s.streams.marker("abort", trial=nxt.index, text=reason)
     s.ui.experimenter(f"trial {nxt.index} ({s.ui.mode(nxt.mode)}) stopped after {rec.n_samples} samples: {reason}; "
                       "saved as incomplete")
@@ -204,6 +205,8 @@ def _report(s: Session, nxt, rec: TrialRecord) -> None:
 def run_scheduled_trial(s: Session, nxt) -> str:
     """Run trial ``nxt`` (a PlannedTrial) start to end: "done", or :data:`BACK_TO_MENU`;
     raises on a stop (see the runner)."""
+    from softnash_study import storage
+
     mg, tuned = adaptive.trial_gains(s, nxt)  # a TUNE trial's tau is chosen here, from the file
     mg, target = prepare(s, nxt, mode_gains=mg)
     _approach(s, nxt, target)
@@ -215,14 +218,16 @@ def run_scheduled_trial(s: Session, nxt) -> str:
     # commit of the samples (the questionnaires, below, are interruptible and stay open for the resume).
     with sigint_to_flag(s.stop):
         outcome = servo(s, nxt, mg, target)
+        # the samples are final: their chunks are filtered in background threads while the trial is reported
+        prepared = storage.prepare_commit(s.path, outcome.record)
         rec = annotate(s, outcome.record, mg)
         if tuned is not None:
             rec.attrs.update(tuned.attrs(rec))  # the choice and the objective's metrics, in the trial's commit
         if not rec.complete:
-            return _stopped(s, nxt, rec, outcome)
+            return _stopped(s, nxt, rec, outcome, prepared)
         _report(s, nxt, rec)
         qs = scripted(s, nxt.index, s.qnames) if s.answers is not None else None
-        save_trial(s.path, rec, questionnaires=qs, rescue_dir=s.rescue_dir)
+        save_trial(s.path, rec, questionnaires=qs, rescue_dir=s.rescue_dir, prepared=prepared)
         state = s.state()
         if s.stop.is_set() and not (state.next_trial is None and not state.missing_questionnaires):
             # Ctrl-C after the last step or during the commit

@@ -8,9 +8,11 @@ Modules, by job (each imports only those above it)::
 
     atomic   the one atomic write (atomic_write, atomic_write_text), fsync, the writer lock
     journal  the undo journal of a commit in place
+    rewrite  a commit that drops objects: the file rewritten without them
     layout   names, required attributes, compression, attribute values; Event, PlannedTrial
     checks   validation of what a caller asks to write
     verify   opening for reading, structure checks (verify_file)
+    chunks   a trial's sample chunks filtered (shuffle, gzip, fletcher32) ahead of its commit
     procedure  practice trials (/practice) and participant information (/participant)
     read     read_participant, session_state (the resume rules)
     tuning   the adaptive protocol's per-trial tuning record and /tuning (the recommendation)
@@ -29,6 +31,7 @@ from softnash_study.storage.atomic import (
     participant_lock,
     tmp_path,
 )
+from softnash_study.storage.chunks import PreparedSamples, prepare_commit
 from softnash_study.storage.journal import journal_path
 from softnash_study.storage.layout import ABORTED_NAME, EVENT_KINDS, Event, PlannedTrial
 from softnash_study.storage.procedure import (
@@ -48,10 +51,9 @@ from softnash_study.storage.write import (
 
 __all__ = [
     "ABORTED_NAME", "EVENT_KINDS", "Event", "ParticipantData", "ParticipantInfo", "PlannedTrial", "PracticeSlot",
-    "PracticeState", "SessionState", "StoredTrial", "append_events", "atomic_write", "atomic_write_figure",
-    "atomic_write_text", "commit_practice", "commit_practice_questionnaires", "commit_questionnaires",
-    "commit_recommendation", "commit_trial", "create_participant_file", "is_hdf5", "journal_path", "lock_holder",
-    "lock_path", "practice_state",
-    "participant_lock", "read_participant", "retire_trial", "session_state", "tmp_path", "verify_file",
-    "write_participant",
+    "PracticeState", "PreparedSamples", "SessionState", "StoredTrial", "append_events", "atomic_write",
+    "atomic_write_figure", "atomic_write_text", "commit_practice", "commit_practice_questionnaires",
+    "commit_questionnaires", "commit_recommendation", "commit_trial", "create_participant_file", "is_hdf5",
+    "journal_path", "lock_holder", "lock_path", "participant_lock", "practice_state", "prepare_commit",
+    "read_participant", "retire_trial", "session_state", "tmp_path", "verify_file", "write_participant",
 ]

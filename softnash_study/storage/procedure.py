@@ -27,6 +27,7 @@ from softnash_study.clock import now_iso
 from softnash_study.errors import InputError, StorageError
 from softnash_study.records import QuestionnaireResult, TrialRecord, trial_key
 from softnash_study.storage.atomic import PathLike, participant_lock
+from softnash_study.storage.chunks import PreparedSamples
 from softnash_study.storage.checks import _check_iso, _check_questionnaires
 from softnash_study.storage.layout import (
     ABORTED_NAME, AUTO, Event, _attrs_dict, _file_filters, _py, _set_attrs,
@@ -157,9 +158,11 @@ def _plan(f: h5py.File) -> list[PracticeSlot]:
 
 
 def store_practice(f: h5py.File, record: TrialRecord, arrays: dict[str, np.ndarray],
-                   questionnaires: dict[str, QuestionnaireResult], *, filters: dict[str, Any], path: Path) -> None:
+                   questionnaires: dict[str, QuestionnaireResult], *, filters: dict[str, Any], path: Path,
+                   prepared: Optional[PreparedSamples] = None) -> None:
     """Write one practice trial ``/practice/<NN>_<MODE>`` (an incomplete earlier attempt moves to
-    ``/practice_aborted``); the record must match its planned slot (index, mode, seed)."""
+    ``/practice_aborted``); the record must match its planned slot (index, mode, seed).  ``prepared``:
+    its chunks filtered ahead (:mod:`~softnash_study.storage.chunks`)."""
     from softnash_study.storage.write import _write_trial_group
 
     plan = _plan(f)
@@ -181,7 +184,7 @@ def store_practice(f: h5py.File, record: TrialRecord, arrays: dict[str, np.ndarr
         f.move(f"{PRACTICE_GROUP}/{key}", f"{PRACTICE_ABORTED}/{name}")
         ab[name].attrs["moved_reason"] = "incomplete attempt, run again"
         ab[name].attrs["moved_at"] = now_iso()
-    new = _write_trial_group(g, record, arrays, questionnaires, filters=filters)
+    new = _write_trial_group(g, record, arrays, questionnaires, filters=filters, prepared=prepared)
     new.attrs["practice"] = np.bool_(True)
 
 
@@ -191,20 +194,24 @@ def store_practice(f: h5py.File, record: TrialRecord, arrays: dict[str, np.ndarr
 def commit_practice(path: PathLike, record: TrialRecord, *,
                     questionnaires: Optional[dict[str, QuestionnaireResult]] = None,
                     compression: Optional[str] = AUTO, compression_level: Optional[int] = None,
-                    events: Optional[list[Event]] = None) -> None:
+                    events: Optional[list[Event]] = None, prepared: Optional[PreparedSamples] = None) -> None:
     """Commit one practice trial (and optionally its questionnaires and events) in one commit, with the
     rules of :func:`~softnash_study.storage.commit_trial`: in place with the undo journal, a complete
-    practice trial never stored twice, an incomplete earlier attempt moved to ``/practice_aborted``."""
+    practice trial never stored twice, an incomplete earlier attempt moved to ``/practice_aborted``;
+    ``prepared`` as there (:func:`~softnash_study.storage.chunks.prepare_commit`)."""
     from softnash_study.storage.write import _append_events, _checked_commit, _commit
 
     path = Path(path)
     arrays, qs, evs = _checked_commit(path, record, questionnaires, events, compression, compression_level)
+    if prepared is not None:
+        prepared.wait()  # before the lock, as commit_trial
     with participant_lock(path, timeout_s=5.0):
 
         def mutate(f: h5py.File) -> None:
             if PRACTICE_GROUP not in f:
                 raise InputError(f"{path}: has no familiarization plan (/practice); it was created without one")
-            store_practice(f, record, arrays, qs, filters=_file_filters(f, compression, compression_level), path=path)
+            store_practice(f, record, arrays, qs, filters=_file_filters(f, compression, compression_level), path=path,
+                           prepared=prepared)
             _append_events(f, evs)
 
         _commit(path, mutate)

@@ -32,6 +32,7 @@ from softnash_study.clock import now_iso
 from softnash_study.errors import InputError, StorageError
 from softnash_study.records import QuestionnaireResult, TrialRecord
 from softnash_study.storage.atomic import _one_line, atomic_write
+from softnash_study.storage.chunks import PreparedSamples
 from softnash_study.storage.checks import _check_events, _check_questionnaires, _check_record
 from softnash_study.storage.layout import Event, _filters
 from softnash_study.storage.read import ParticipantData, read_participant
@@ -51,9 +52,11 @@ def _as_loaded(data: ParticipantData) -> SimpleNamespace:
 
 def write_rescue(data_path: Path, folder: Optional[Path], *, record: TrialRecord,
                  questionnaires: Optional[dict[str, QuestionnaireResult]] = None,
-                 events: Optional[list[Event]] = None, reason: str) -> Path:
+                 events: Optional[list[Event]] = None, reason: str,
+                 prepared: Optional[PreparedSamples] = None) -> Path:
     """Write a rescue file for ``record`` (+ answers, events) of the participant file
-    ``data_path``; returns its path.  Raises :class:`StorageError` if it cannot be written."""
+    ``data_path``; returns its path (``prepared``: the record's chunks filtered for the failed
+    commit, used if they fit).  Raises :class:`StorageError` if it cannot be written."""
     from softnash_study.storage.write import _append_events, _store_trial, _write_root
 
     data_path = Path(data_path)
@@ -76,7 +79,8 @@ def write_rescue(data_path: Path, folder: Optional[Path], *, record: TrialRecord
                     f.attrs[k] = data.attrs[k]
             f.attrs.update({"rescue_id": rid, "rescue_of": str(data_path), "rescue_reason": reason,
                             "rescue_created": now_iso()})
-            _store_trial(f, record, arrays, qs, keep_previous_attempt=True, filters=_filters("gzip", None), path=path)
+            _store_trial(f, record, arrays, qs, keep_previous_attempt=True, filters=_filters("gzip", None), path=path,
+                         prepared=prepared)
             _append_events(f, evs)
 
     try:

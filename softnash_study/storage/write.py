@@ -45,9 +45,11 @@ from softnash_study.storage.layout import (
     ABORTED_NAME, ALL_FIELDS, AUTO, DEFAULT_GZIP_LEVEL, EVENT_KINDS, REQUIRED_ROOT_ATTRS, Event, NO_TRIAL,
     _chunk_rows, _file_filters, _filters, _set_attrs, _validate_attrs,
 )
+from softnash_study.storage.chunks import PreparedSamples, write_chunks
 from softnash_study.storage.external import write_external
 from softnash_study.storage.journal import commit_in_place, journal_path, roll_back
 from softnash_study.storage.read import _schedule
+from softnash_study.storage.rewrite import rewrite_without
 from softnash_study.storage.verify import _check_structure, _open_read
 
 
@@ -159,7 +161,7 @@ def _write_questionnaire(parent: h5py.Group, q: QuestionnaireResult) -> None:
 
 def _store_trial(f: h5py.File, record: TrialRecord, arrays: dict[str, np.ndarray],
                  questionnaires: dict[str, QuestionnaireResult], *, keep_previous_attempt: bool,
-                 filters: dict[str, Any], path: Path) -> None:
+                 filters: dict[str, Any], path: Path, prepared: Optional[PreparedSamples] = None) -> None:
     """Write one trial group (``/trials/<NN>_<MODE>``) inside an open, writable file."""
     _check_against_schedule(f, record, path)
     key = record.key
@@ -172,12 +174,14 @@ def _store_trial(f: h5py.File, record: TrialRecord, arrays: dict[str, np.ndarray
             _move_to_aborted(f, key, reason="incomplete attempt, run again")
         else:
             del trials[key]
-    _write_trial_group(trials, record, arrays, questionnaires, filters=filters)
+    _write_trial_group(trials, record, arrays, questionnaires, filters=filters, prepared=prepared)
 
 
 def _write_trial_group(parent: h5py.Group, record: TrialRecord, arrays: dict[str, np.ndarray],
-                       questionnaires: dict[str, QuestionnaireResult], *, filters: dict[str, Any]) -> h5py.Group:
-    """Create ``parent/<NN>_<MODE>`` with the record's attributes, sample datasets and questionnaires."""
+                       questionnaires: dict[str, QuestionnaireResult], *, filters: dict[str, Any],
+                       prepared: Optional[PreparedSamples] = None) -> h5py.Group:
+    """Create ``parent/<NN>_<MODE>`` with the record's attributes, sample datasets (chunks ``prepared``
+    for them stored as they are) and questionnaires."""
     g = parent.create_group(record.key)
     n = int(arrays["time"].shape[0])
     g.attrs["mode"] = record.mode
@@ -194,27 +198,17 @@ def _write_trial_group(parent: h5py.Group, record: TrialRecord, arrays: dict[str
     for name, arr in arrays.items():
         trailing, unit, desc = ALL_FIELDS[name]
         rows = _chunk_rows(n, arr.itemsize * int(np.prod(trailing, dtype=np.int64)))
-        d = g.create_dataset(name, data=arr, maxshape=(None,) + trailing, chunks=(rows,) + trailing, **filters)
+        ready = prepared.chunks(name, arr, rows, filters) if prepared is not None else None
+        d = g.create_dataset(name, shape=arr.shape, dtype=arr.dtype, data=None if ready else arr,
+                             maxshape=(None,) + trailing, chunks=(rows,) + trailing, **filters)
+        if ready:
+            write_chunks(d, ready)
         d.attrs["unit"] = unit
         d.attrs["description"] = desc
     write_external(g, record.external, filters)
     for q in questionnaires.values():
         _write_questionnaire(g, q)
     return g
-
-
-def _copy_except(src: h5py.Group, dst: h5py.Group, drop: set[str]) -> None:
-    for name, obj in src.items():
-        full = obj.name
-        if full in drop:
-            continue
-        if isinstance(obj, h5py.Group) and any(d.startswith(full + "/") for d in drop):
-            sub = dst.create_group(name)
-            for k, v in obj.attrs.items():
-                sub.attrs[k] = v
-            _copy_except(obj, sub, drop)
-        else:
-            src.copy(obj, dst, name=name)
 
 
 def _commit(path: Path, mutate: Callable[[h5py.File], None], *,
@@ -243,28 +237,13 @@ def _commit(path: Path, mutate: Callable[[h5py.File], None], *,
 
     try:
         if dropped:
-            _rewrite_without(path, apply, dropped)
+            rewrite_without(path, apply, dropped)
         else:
             commit_in_place(path, apply)
     except (InputError, StorageError):
         raise
     except (OSError, ValueError, RuntimeError, KeyError, TypeError) as exc:
         raise StorageError(f"{path}: commit failed, the file is unchanged ({_one_line(exc)})") from None
-
-
-def _rewrite_without(path: Path, apply: Callable[[h5py.File], None], dropped: set[str]) -> None:
-    def write(tmp: Path) -> None:
-        with h5py.File(path, "r") as src, h5py.File(tmp, "w") as dst:
-            for k, v in src.attrs.items():
-                dst.attrs[k] = v
-            _copy_except(src, dst, dropped)
-            apply(dst)
-            dst.flush()
-
-    try:  # a stale <file>.tmp of a crashed commit is replaced (we hold the lock: nobody else writes it)
-        atomic_write(path, write, tmp=tmp_path(path))
-    except FolderSyncError as exc:
-        raise StorageError(f"{path}: committed, but the folder could not be synced ({_one_line(exc)})") from None
 
 
 def _write_new(path: Path, fill: Callable[[h5py.File], None], *, overwrite: bool) -> None:
@@ -344,17 +323,21 @@ def _checked_commit(path: Path, record, questionnaires, events, compression, com
 def commit_trial(path: PathLike, record: TrialRecord, *,
                  questionnaires: Optional[dict[str, QuestionnaireResult]] = None,
                  keep_previous_attempt: bool = True, compression: Optional[str] = AUTO,
-                 compression_level: Optional[int] = None, events: Optional[list[Event]] = None) -> None:
+                 compression_level: Optional[int] = None, events: Optional[list[Event]] = None,
+                 prepared: Optional[PreparedSamples] = None) -> None:
     """Commit one trial (and optionally its questionnaires and events) atomically.
 
     The record must match its schedule row (index, mode, seed).  A complete trial
     with the same key already stored raises :class:`StorageError` (a trial is never
     stored twice).  An incomplete one stored earlier is moved to
     ``/aborted/<key>_a<k>`` (``keep_previous_attempt=True``) or dropped and its space
-    freed.  ``compression="auto"`` uses the file's compression.
+    freed.  ``compression="auto"`` uses the file's compression.  ``prepared``: the record's chunks
+    filtered since the trial ended (:func:`~softnash_study.storage.chunks.prepare_commit`), joined here.
     """
     path = Path(path)
     arrays, qs, evs = _checked_commit(path, record, questionnaires, events, compression, compression_level)
+    if prepared is not None:
+        prepared.wait()  # before the lock: a commit holds it to write only
     with participant_lock(path, timeout_s=5.0):
 
         def drop(f: h5py.File) -> list[str]:
@@ -366,7 +349,7 @@ def commit_trial(path: PathLike, record: TrialRecord, *,
         def mutate(f: h5py.File) -> None:
             filters = _file_filters(f, compression, compression_level)
             _store_trial(f, record, arrays, qs, keep_previous_attempt=keep_previous_attempt, filters=filters,
-                         path=path)
+                         path=path, prepared=prepared)
             _append_events(f, evs)
 
         _commit(path, mutate, drop=drop)

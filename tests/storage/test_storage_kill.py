@@ -101,8 +101,9 @@ def child(path: Path, n: int) -> None:
         if i % 3 == 0 and st.incomplete_attempts.get(i, 0) == 0:
             storage.commit_trial(path, expected_record(i, nxt.mode, nxt.seed, complete=False))
             print(f"incomplete {i}", flush=True)
-        elif i % 2 == 0:  # questionnaires in a later commit
-            storage.commit_trial(path, expected_record(i, nxt.mode, nxt.seed, complete=True))
+        elif i % 2 == 0:  # questionnaires in a later commit; the chunks filtered ahead, as a session does
+            rec = expected_record(i, nxt.mode, nxt.seed, complete=True)
+            storage.commit_trial(path, rec, prepared=storage.prepare_commit(path, rec))
             print(f"trial {i}", flush=True)
         else:  # questionnaires in the same commit, then a note
             storage.commit_trial(path, expected_record(i, nxt.mode, nxt.seed, complete=True),
