@@ -30,12 +30,14 @@ each filter (``H5Zshuffle.c``, ``H5Zdeflate.c``, ``H5Zfletcher32.c``, ``H5checks
 
 A chunk at the end of a dataset is filtered whole, its rows past the dataset's end
 zeros (HDF5's default fill value), as HDF5 does.  Filters this module does not produce
-(lzf) or a preparation that failed leave the commit to write the samples itself.
+(lzf), an uncompressed file (nothing worth moving) or a preparation that failed leave the
+commit to write the samples itself.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 import time
 import zlib
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -50,8 +52,21 @@ from softnash_study.storage.checks import _check_record
 from softnash_study.storage.layout import AUTO, ALL_FIELDS, _chunk_rows, _file_filters
 from softnash_study.storage.verify import _open_read
 
-#: threads that filter a trial's chunks (the machine's cores, at most 2: the rest is the session's)
-WORKERS = max(1, min(2, os.cpu_count() or 1))
+#: threads that filter a trial's chunks: the machine's cores but one (left to the session's own
+#: threads: the device's idle service, the main thread), at least 1 and at most 2
+WORKERS = max(1, min(2, (os.cpu_count() or 1) - 1))
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """The process's filter threads, started once (not per trial: starting threads at the end of
+    every trial competed for the cores with the session's own threads)."""
+    with _POOLS_LOCK:
+        pool = _POOLS.get(workers)
+        if pool is None:
+            pool = _POOLS[workers] = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="chunk-filter")
+        return pool
 
 
 class Pipeline(NamedTuple):
@@ -163,27 +178,25 @@ class PreparedSamples:
 
 
 def prepare_samples(arrays: dict[str, np.ndarray], filters: dict[str, Any], *,
-                    workers: int = WORKERS) -> Optional[PreparedSamples]:
+                    workers: Optional[int] = None) -> Optional[PreparedSamples]:
     """Start filtering the chunks of ``arrays`` (a record's checked samples) for datasets with
-    ``filters`` in ``workers`` threads; None when this module cannot apply those filters."""
+    ``filters`` in ``workers`` threads (default :data:`WORKERS`); None when there is nothing to
+    gain: filters this module cannot apply (lzf), or no compression (HDF5's checksum in C costs
+    less than the threads' numpy checksum, benchmarks/bench_commit.py)."""
     pipe = Pipeline.of(filters)
-    if pipe is None:
+    if pipe is None or pipe.level is None:
         return None
     prep = PreparedSamples(arrays, filters, pipe)
-    pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="chunk-filter")
-    try:
-        for name, arr in arrays.items():
-            if arr.shape[0] == 0:
-                continue
-            trailing = ALL_FIELDS[name][0]
-            rows = _chunk_rows(arr.shape[0], arr.itemsize * int(np.prod(trailing, dtype=np.int64)))
-            prep.rows[name] = rows
-            prep.futures[name] = [(r0, pool.submit(filter_chunk, block, pipe))
-                                  for r0, block in _chunk_blocks(arr, rows)]
-            for _, fut in prep.futures[name]:
-                fut.add_done_callback(prep._mark_done)
-    finally:
-        pool.shutdown(wait=False)  # the threads end when the last chunk is filtered
+    pool = _pool(max(1, WORKERS if workers is None else workers))
+    for name, arr in arrays.items():
+        if arr.shape[0] == 0:
+            continue
+        trailing = ALL_FIELDS[name][0]
+        rows = _chunk_rows(arr.shape[0], arr.itemsize * int(np.prod(trailing, dtype=np.int64)))
+        prep.rows[name] = rows
+        prep.futures[name] = [(r0, pool.submit(filter_chunk, block, pipe)) for r0, block in _chunk_blocks(arr, rows)]
+        for _, fut in prep.futures[name]:
+            fut.add_done_callback(prep._mark_done)
     return prep
 
 

@@ -207,12 +207,14 @@ def test_chunks_that_do_not_fit_are_not_used(tmp_path, direct_writes, monkeypatc
         assert f[f"trials/{recs[0].key}/position"].compression is None
 
 
-def test_an_lzf_file_and_a_bad_record_prepare_nothing(tmp_path):
+def test_lzf_no_compression_and_a_bad_record_prepare_nothing(tmp_path):
     path = tmp_path / "P04.h5"
     plan = make_file(path, compression="lzf")
     rec = record(1, *plan[0])
     assert storage.prepare_commit(path, rec) is None  # lzf: the commit filters the samples itself
     storage.commit_trial(path, rec, prepared=None)
+    make_file(tmp_path / "P06.h5", compression=None)
+    assert storage.prepare_commit(tmp_path / "P06.h5", rec) is None  # only a checksum: HDF5 does it faster
     bad = record(2, *plan[1])
     bad.samples.pop("position")
     assert storage.prepare_commit(tmp_path / "P04.h5", bad) is None
