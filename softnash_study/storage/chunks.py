@@ -55,6 +55,8 @@ from softnash_study.storage.verify import _open_read
 #: threads that filter a trial's chunks: the machine's cores but one (left to the session's own
 #: threads: the device's idle service, the main thread), at least 1 and at most 2
 WORKERS = max(1, min(2, (os.cpu_count() or 1) - 1))
+#: words the checksum sums at a time (its int64 sums stay below 2**16 * _BLOCK**2 / 2 < 2**63)
+_BLOCK = 1 << 20
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 _POOLS_LOCK = threading.Lock()
 
@@ -103,8 +105,13 @@ def fletcher32(data: bytes) -> int:
     if len(data) % 2:
         w = np.append(w, np.int64(data[-1]) << 8)
     m = len(w)
-    s1 = int(w.sum())
-    s2 = int(np.dot(np.arange(m, 0, -1, dtype=np.int64), w))  # sum_i (m - i) w_i, below 2**63 for m < 2**23
+    s1 = s2 = 0
+    for o in range(0, m, _BLOCK):
+        b = w[o:o + _BLOCK]
+        b1 = int(b.sum())
+        # sum over the block of (m - i) w_i = (m - o - len(b)) * b1 + sum_j (len(b) - j) w_{o+j}
+        s2 += (m - o - len(b)) * b1 + int(np.dot(np.arange(len(b), 0, -1, dtype=np.int64), b))
+        s1 += b1
 
     def fold(x: int) -> int:
         return 0 if x == 0 else 1 + (x - 1) % 65535

@@ -75,7 +75,8 @@ def test_shuffle_and_checksum_follow_their_definitions():
     raw = bytes(range(24)) + b"\x63"  # three 8-byte elements and one byte past them
     want = bytes(raw[i * 8 + j] for j in range(8) for i in range(3)) + b"\x63"
     assert chunks.shuffle(raw, 8) == want
-    for data in (b"", b"\x01", b"\xff\xff", b"\xff\xff\x00\x01", bytes(range(255)) * 300, b"\xff" * 70001):
+    for data in (b"", b"\x01", b"\xff\xff", b"\xff\xff\x00\x01", bytes(range(255)) * 300, b"\xff" * 70001,
+                 RNG.integers(0, 256, (1 << 21) + 3).astype(np.uint8).tobytes()):  # more than one block of 2**20 words
         words = [(data[k] << 8) | (data[k + 1] if k + 1 < len(data) else 0) for k in range(0, len(data), 2)]
         s1, s2 = 0, 0  # the C loop, reducing after every word (the same residues as every 360)
         for w in words:
