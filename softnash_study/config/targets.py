@@ -29,7 +29,7 @@ from its first sample.  Everything derives from ``numpy.random.default_rng(seed)
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import numpy as np
 from scipy.signal import lfilter
@@ -63,9 +63,11 @@ def upsample_factor(dt: float) -> int:
     return max(1, int(round(1.0 / (dt * COARSE_RATE_HZ))))
 
 
-def hermite_upsample(y: np.ndarray, dy: np.ndarray, factor: int, h: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+def hermite_upsample(y: np.ndarray, dy: np.ndarray, factor: int, h: float, n: int,
+                     out: Optional[tuple[np.ndarray, np.ndarray]] = None) -> tuple[np.ndarray, np.ndarray]:
     """Cubic Hermite interpolation of samples ``y`` with derivatives ``dy`` (spacing ``h``), ``factor`` fine
-    samples per interval; returns the first ``n`` fine samples and their exact derivative.
+    samples per interval; returns the first ``n`` fine samples and their exact derivative (written into
+    ``out``, two C-contiguous float64 arrays of shape ``(n,) + y.shape[1:]``, when given).
 
     On ``[t_i, t_i + h]`` with ``s = (t - t_i) / h``::
 
@@ -74,22 +76,31 @@ def hermite_upsample(y: np.ndarray, dy: np.ndarray, factor: int, h: float, n: in
 
     so the path is C1 and its velocity is the derivative of the path itself.
     """
+    if out is None:
+        out_y, out_dy = np.empty((n,) + y.shape[1:]), np.empty((n,) + y.shape[1:])
+    else:
+        out_y, out_dy = out
+        for o in out:
+            if o.shape != (n,) + y.shape[1:] or o.dtype != np.float64 or not o.flags.c_contiguous:
+                raise ValueError(f"out: expected C-contiguous float64 arrays of shape {(n,) + y.shape[1:]}")
     if factor == 1:
-        return y[:n].copy(), dy[:n].copy()
-    out_y = np.empty((n,) + y.shape[1:])
-    out_dy = np.empty((n,) + y.shape[1:])
+        out_y[...], out_dy[...] = y[:n], dy[:n]
+        return out_y, out_dy
     hermite_kernel(np.ascontiguousarray(y, dtype=float).reshape(y.shape[0], -1),
                    np.ascontiguousarray(dy, dtype=float).reshape(y.shape[0], -1), factor, h, n,
                    out_y.reshape(n, -1), out_dy.reshape(n, -1))
     return out_y, out_dy
 
 
-def generate_target(*, target: Target, workspace: Workspace, n_samples: int, dt: float, seed: int) -> TargetPath:
+def generate_target(*, target: Target, workspace: Workspace, n_samples: int, dt: float, seed: int,
+                    out: Optional[tuple[np.ndarray, np.ndarray]] = None) -> TargetPath:
     """The target path of one trial: ``n_samples`` samples at period ``dt`` from ``seed``.
 
     The path is generated at :data:`COARSE_RATE_HZ` (steps 1-4 of the module docstring) and
     upsampled to ``dt`` by cubic Hermite interpolation with the exact derivatives, so the
-    servo-rate path is smooth (C1) and its velocity is its derivative.
+    servo-rate path is smooth (C1) and its velocity is its derivative.  ``out``: two
+    ``(n_samples, 3)`` float64 arrays to write the position and velocity into (a caller that
+    reuses its buffers; the same values as without).
     """
     rng = np.random.default_rng(seed)
     factor = upsample_factor(dt)
@@ -115,7 +126,7 @@ def generate_target(*, target: Target, workspace: Workspace, n_samples: int, dt:
     th = np.tanh(y / half)
     q_c = centre + half * th
     dq_c = (1.0 - th * th) * dy
-    q, dq = hermite_upsample(q_c, dq_c, factor, hc, n_samples)
+    q, dq = hermite_upsample(q_c, dq_c, factor, hc, n_samples, out=out)
     # start at the centre: blend in over start_at_center_s (only the first samples change)
     m = min(n_samples, int(np.ceil(target.start_at_center_s / dt)) + 1)
     if m > 0 and target.start_at_center_s > 0:
@@ -132,7 +143,7 @@ def hermite_kernel(y, dy, factor, h, n, out_y, out_dy):
     """Cubic Hermite upsampling (see hermite_upsample) into ``out_y``, ``out_dy`` (n, 3).
 
     The basis weights depend only on the offset ``r = k mod factor`` (``s = r / factor``), so
-    they are computed once per offset.
+    they are computed once per offset; each coarse interval's four values are read once.
     """
     w = np.empty((factor, 8))
     for r in range(factor):
@@ -147,9 +158,10 @@ def hermite_kernel(y, dy, factor, h, n, out_y, out_dy):
         w[r, 5] = 3 * s2 - 4 * s + 1
         w[r, 6] = (-6 * s2 + 6 * s) / h
         w[r, 7] = 3 * s2 - 2 * s
-    for k in range(n):
-        i = k // factor
-        r = k - i * factor
+    for i in range((n + factor - 1) // factor):  # fine samples k = i factor + r
+        k0 = i * factor
         for j in range(y.shape[1]):
-            out_y[k, j] = w[r, 0] * y[i, j] + w[r, 1] * dy[i, j] + w[r, 2] * y[i + 1, j] + w[r, 3] * dy[i + 1, j]
-            out_dy[k, j] = w[r, 4] * y[i, j] + w[r, 5] * dy[i, j] + w[r, 6] * y[i + 1, j] + w[r, 7] * dy[i + 1, j]
+            y0, d0, y1, d1 = y[i, j], dy[i, j], y[i + 1, j], dy[i + 1, j]
+            for r in range(min(factor, n - k0)):
+                out_y[k0 + r, j] = w[r, 0] * y0 + w[r, 1] * d0 + w[r, 2] * y1 + w[r, 3] * d1
+                out_dy[k0 + r, j] = w[r, 4] * y0 + w[r, 5] * d0 + w[r, 6] * y1 + w[r, 7] * d1

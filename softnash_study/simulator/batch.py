@@ -44,10 +44,11 @@ class TrialSpec:
 
 
 def trial_inputs(protocol: Protocol, mode: ModeGains, params: ParticipantParams, trial_seed: int, n: int, *,
-                 plant=None, K_h=None):
-    """Target path and the participant's precomputed trial for one trial."""
+                 plant=None, K_h=None, out=None):
+    """Target path and the participant's precomputed trial for one trial (``out``: the target's buffers,
+    see :func:`~softnash_study.config.targets.generate_target`)."""
     target = generate_target(target=protocol.target, workspace=protocol.safety.workspace, n_samples=n,
-                             dt=protocol.trial.dt, seed=trial_seed)
+                             dt=protocol.trial.dt, seed=trial_seed, out=out)
     op = prepare_operator_trial(protocol=protocol, params=params, mode=mode, target=target, trial_seed=trial_seed,
                                 plant=plant, K_h=K_h)
     return target, op

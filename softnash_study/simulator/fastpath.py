@@ -35,6 +35,7 @@ from softnash_study.errors import InputError
 from softnash_study.servo.kernel import servo_kernel, target_term_kernel
 from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
 from softnash_study.simulator.participant import draw_participant, human_gains, true_plant
+from softnash_study.servo.passivity import MODES
 from softnash_study.servo.step import ServoStep
 from softnash_study.simulator.batch import TrialSpec, trial_inputs
 from softnash_study.simulator.world import SimWorld, chunk_length, sensor_window
@@ -43,7 +44,7 @@ from softnash_study.simulator.world import SimWorld, chunk_length, sensor_window
 WINDOW_SLACK = 2048
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")  # as the simulator kernels (simulator/kernels.py)
 def metrics_kernel(n, gens, noise_scale, servo, c_len, plant, who, L, noise, out):
     """Run a batch of ``B`` trials for ``n`` steps; ``out`` (B, 5) gets ``S_e, S_c, S_a, N_used, N_kept`` per trial.
 
@@ -183,6 +184,18 @@ def _scratch(B: int, n: int) -> _Scratch:
     return sc
 
 
+def _metrics_servo_arrays(servo: ServoStep):
+    """The servo step's arrays for the metrics-only loop: with ``safety.passivity: observe`` the observer only
+    books the fixture's energy and sets the flags 64; it never changes the force sent (only ``control`` adds
+    its damping, :func:`~softnash_study.servo.kernel.passivity_act`).  The loop keeps neither the energy nor
+    the flags, so it runs the step with the observer off: the same forces and metrics, bit for bit, for
+    about 40 % less work per step.  ``control`` runs as it is."""
+    arrays = servo.kernel_arrays()
+    if arrays.pmode == MODES["observe"]:
+        arrays = arrays._replace(pmode=MODES["off"])
+    return arrays
+
+
 def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[TrialSums]:
     sensor = protocol.device.sim
     noise_scale = np.array([sensor.position_noise_m] * 3 + [sensor.velocity_noise_m_s] * 3)
@@ -201,10 +214,8 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[Tria
         key = (s.participant_seed, s.mode)
         if key not in khs:
             khs[key] = human_gains(protocol, prm, mg, plant=plant)
-        target, op = trial_inputs(protocol, mg, prm, s.trial_seed, n, plant=plant, K_h=khs[key])
+        _, op = trial_inputs(protocol, mg, prm, s.trial_seed, n, plant=plant, K_h=khs[key], out=(sc.Q[b], sc.QD[b]))
         ops.append(op)
-        sc.Q[b] = target.position
-        sc.QD[b] = target.velocity
         G.append(mg.G)
         k_uh.append(mg.k_uh)
     # the simulator's world and servo step for these trials: their parameters and state, with a sliding
@@ -216,7 +227,7 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[Tria
                                    record_human_command=False)
     gens = tuple(np.random.default_rng(op.sensor_seed) for op in ops)
     sums = sc.sums
-    metrics_kernel(n, gens, noise_scale, servo.kernel_arrays(), servo.chunk, world.kernel_arrays(),
+    metrics_kernel(n, gens, noise_scale, _metrics_servo_arrays(servo), servo.chunk, world.kernel_arrays(),
                    world.participant_arrays(), world.chunk, sc.noise, sums)
     dt = protocol.trial.dt
     res = []

@@ -5,6 +5,9 @@ batch of one (:class:`~softnash_study.devices.sim.SimDevice`); the batch simulat
 :func:`run_steps`, which calls the same functions, and the servo's own
 :func:`~softnash_study.servo.kernel.servo_kernel`, for many steps and trials without
 returning to Python.  No fast-math, so a trial gives bit-identical samples through either path.
+The divisions are IEEE's (``error_model="numpy"``: no zero-divisor test and exception path per
+division, which cost about 15 % of the step loop); every divisor is validated positive first
+(``W T``, the coarse factor, the quantisation step).  The servo's own kernels keep numba's default.
 
 The loops take the simulator's state as a few named groups of arrays (views of the
 world's own buffers, written in place): :class:`PlantArrays` (sensor and plant),
@@ -79,7 +82,7 @@ class Recording(NamedTuple):
     sums: np.ndarray  # (B, 3): sum ||p - q||^2, sum max(0, -F . p'), sum ||F||
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def measure_kernel(xu, noise, noisy, q, k, ring, WT, m, state_row):
     """Sensor reading ``m`` (B, 6) at step ``k`` from the true state ``xu[:, :6]``; also written to ``state_row``.
 
@@ -117,19 +120,20 @@ def measure_kernel(xu, noise, noisy, q, k, ring, WT, m, state_row):
             state_row[b, 3 + i] = v
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def advance_kernel(F, F_ol, env, k, deviating, K_co, AB, xu, hist_row):
     """Integrate the plant one step with the fixture force ``F`` and the participant's force.
 
-    ``u = F + F_ol - e K_co x`` (the last term only while ``deviating``); ``hist_row`` holds
+    ``u = F + F_ol - e K_co x`` (the last term only while ``deviating``, and only for a trial with
+    ``e != 0``: for the others it is a zero, and subtracting it changes nothing); ``hist_row`` holds
     the chunk's open-loop part of the participant's force and gets ``- e K_co x``.
     """
     tmp = np.empty(6)
     for b in range(xu.shape[0]):
         for i in range(3):
             xu[b, 6 + i] = F[b, i] + F_ol[b, i]
-        if deviating:
-            e = env[b, k]
+        e = env[b, k]
+        if deviating and e != 0.0:
             for i in range(3):
                 acc = 0.0
                 for j in range(6):
@@ -146,7 +150,7 @@ def advance_kernel(F, F_ol, env, k, deviating, K_co, AB, xu, hist_row):
             xu[b, i] = tmp[i]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def run_steps(k0, k1, c_start, w_start, servo, plant, rec):
     """Steps ``k0 .. k1-1`` of a batch (within one servo chunk starting at ``c_start`` and one
     participant chunk starting at ``w_start``): measure, servo step, record, advance.
@@ -188,7 +192,7 @@ def run_steps(k0, k1, c_start, w_start, servo, plant, rec):
     return any_fault
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def participant_chunk_kernel(k, L, who, state, F_ol, hist, base):
     """The simulated participant's open-loop force for steps ``k .. k+L-1`` (see simulator/world.py).
 

@@ -35,6 +35,7 @@ a random direction for ``deviation_duration_s``, with raised-cosine ramps.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 from scipy.signal import lfilter
@@ -116,18 +117,39 @@ def draw_deviations(*, rng: np.random.Generator, duration_s: float, rate_per_min
     return out
 
 
-def _deviation_window(dev: Deviation, t: np.ndarray) -> tuple[slice, np.ndarray, np.ndarray]:
-    """The samples of ascending ``t`` inside ``dev`` (``t0 <= t <= t1``), its envelope and the envelope's derivative."""
+def _ramps(dev: Deviation, tt: np.ndarray, derivative: bool = True) -> tuple[np.ndarray, Optional[np.ndarray]]:
+    """The envelope of ``dev`` at the times ``tt`` inside it (raised-cosine ramps) and its derivative."""
     ramp = min(DEVIATION_RAMP_S, dev.duration_s / 2)
     t0, t1 = dev.onset_s, dev.onset_s + dev.duration_s
-    w = slice(int(np.searchsorted(t, t0, "left")), int(np.searchsorted(t, t1, "right")))
-    tt = t[w]
     up = np.clip((tt - t0) / ramp, 0, 1)
     down = np.clip((t1 - tt) / ramp, 0, 1)
     e = np.minimum(0.5 * (1 - np.cos(np.pi * up)), 0.5 * (1 - np.cos(np.pi * down)))
+    if not derivative:
+        return e, None
     de = np.where(up < 1, 0.5 * np.pi / ramp * np.sin(np.pi * up), 0.0) - np.where(
         down < 1, 0.5 * np.pi / ramp * np.sin(np.pi * down), 0.0)
+    return e, de
+
+
+def _deviation_window(dev: Deviation, t: np.ndarray) -> tuple[slice, np.ndarray, np.ndarray]:
+    """The samples of ascending ``t`` inside ``dev`` (``t0 <= t <= t1``), its envelope and the envelope's derivative."""
+    t0, t1 = dev.onset_s, dev.onset_s + dev.duration_s
+    w = slice(int(np.searchsorted(t, t0, "left")), int(np.searchsorted(t, t1, "right")))
+    e, de = _ramps(dev, t[w])
     return w, e, de
+
+
+def _first_sample_at(t: float, n: int, dt: float, *, inclusive: bool) -> int:
+    """The first ``k`` in ``0 .. n`` with ``k dt >= t`` (``inclusive``) or ``k dt > t``: what ``searchsorted`` finds
+    in ``arange(n) * dt``, from the products ``k dt`` themselves (no time axis of the whole trial)."""
+    k = min(n, max(0, int(np.ceil(t / dt))))
+    def before(j: int) -> bool:  # sample j lies before the bound
+        return j * dt < t if inclusive else j * dt <= t
+    while k > 0 and not before(k - 1):
+        k -= 1
+    while k < n and before(k):
+        k += 1
+    return k
 
 
 def deviation_signals(deviations: list[Deviation], t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -144,12 +166,14 @@ def deviation_signals(deviations: list[Deviation], t: np.ndarray) -> tuple[np.nd
     return d, dd, env
 
 
-def deviation_envelope(deviations: list[Deviation], t: np.ndarray) -> np.ndarray:
-    """The envelope ``e(t)`` of :func:`deviation_signals` alone (N,), touching only the deviations' samples."""
-    env = np.zeros_like(t)
+def deviation_envelope(deviations: list[Deviation], n: int, dt: float) -> np.ndarray:
+    """The envelope ``e(t)`` of :func:`deviation_signals` at the servo samples ``t = k dt``, ``k < n``, as float32
+    (N,): the same values as at ``arange(n) * dt``, computed at the deviations' samples only."""
+    env = np.zeros(n, dtype=np.float32)
     for dev in deviations:
-        w, e, _ = _deviation_window(dev, t)
-        env[w] = e
+        lo = _first_sample_at(dev.onset_s, n, dt, inclusive=True)
+        hi = _first_sample_at(dev.onset_s + dev.duration_s, n, dt, inclusive=False)
+        env[lo:hi], _ = _ramps(dev, np.arange(lo, hi) * dt, derivative=False)
     return env
 
 
@@ -207,7 +231,6 @@ def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mod
     """
     dt = protocol.trial.dt
     n = target.position.shape[0]
-    t = np.arange(n) * dt
     rng = np.random.default_rng(np.random.SeedSequence([int(trial_seed), int(params.seed), 0x0FE1]))
     pop = protocol.population
     devs = draw_deviations(rng=rng, duration_s=n * dt, rate_per_min=params.deviation_rate_per_min,
@@ -224,8 +247,8 @@ def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mod
     hc = M * dt
     n_c = -(-n // M) + 1
     idx_c = np.minimum(np.arange(n_c) * M, n - 1)
-    d_c, dd_c, _ = deviation_signals(devs, t[idx_c])  # the offset is needed at the coarse samples only
-    env = deviation_envelope(devs, t)
+    d_c, dd_c, _ = deviation_signals(devs, idx_c * dt)  # the offset is needed at the coarse samples only
+    env = deviation_envelope(devs, n, dt)
     gd_c = target.velocity[idx_c] + dd_c
     # bandwidth-limited estimate of the aim velocity
     af = np.exp(-2 * np.pi * params.anticipation_bandwidth_hz * hc)
@@ -246,7 +269,7 @@ def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mod
     return OperatorTrial(A=A, B=B, K_h=K_h, delay_steps=D, prediction_s=pred,
                          lag_a=float(np.exp(-dt / max(params.neuromuscular_lag_s, 1e-6))),
                          motor_noise=params.motor_noise_ratio, factor=M, drive_c=drive_c + rem,
-                         xi_c=rng.standard_normal((n_c, 3)), offset_c=d_c, env=env.astype(np.float32),
+                         xi_c=rng.standard_normal((n_c, 3)), offset_c=d_c, env=env,
                          k_co=s1 * INTRINSIC_STIFFNESS_N_PER_M, b_co=s1 * params.arm_damping_Ns_per_m,
                          deviations=devs, sensor_seed=int(rng.integers(0, 2**31 - 1)))
 

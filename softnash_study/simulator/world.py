@@ -131,9 +131,9 @@ class SimWorld:
         if any(t.factor != self.factor for t in trials):
             raise ValueError("all trials of a batch must share the coarse rate")
         self.target = target  # (B, N, 3), a reference
-        self.drive_c = np.stack([t.drive_c for t in trials]).astype(float)
-        self.xi_c = np.stack([t.xi_c for t in trials]).astype(float)
-        self.offset_c = np.stack([t.offset_c for t in trials]).astype(float)
+        self.drive_c = np.asarray(np.stack([t.drive_c for t in trials]), dtype=float)  # (no second copy)
+        self.xi_c = np.asarray(np.stack([t.xi_c for t in trials]), dtype=float)
+        self.offset_c = np.asarray(np.stack([t.offset_c for t in trials]), dtype=float)
         self.env = np.stack([t.env for t in trials])  # (B, N) float32
         self.any_env = self.env.any(axis=0)
         self.F_ol = np.zeros((L, B, 3))
