@@ -7,7 +7,10 @@ run, on the same machine state:
 2. the fast path for the same study size, its participants split over 2 worker processes (forked and
    warmed up before the clock starts, as dask workers are), target <= 0.58 s (>= 10,000x real time);
 3. throughput of whole power-analysis tasks (simulation + the planned tests), 2 processes;
-4. the planned tests of one study alone (closed forms).
+4. the planned tests of one study alone (closed forms);
+5. where one study's CPU time goes, in one process: the compiled step loop (ns per trial-step) and the
+   per-trial setup around it (target path, the participant's trial, the human's Riccati gain, the
+   batch's world), timed around each call of the loop.
 
 The machine may be shared: the load average before and after is printed; compare the rows with each
 other, not with figures from another run.
@@ -31,11 +34,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as in dask workers: no BLA
 
 from softnash_study.analysis.planned import planned_contrasts, study_tests  # noqa: E402
 from softnash_study.config.protocol import load_protocol  # noqa: E402
-from softnash_study.config.schedule import make_schedule  # noqa: E402
-from softnash_study.simulator.batch import TrialSpec  # noqa: E402
-from softnash_study.simulator.participant import participant_seed  # noqa: E402
-from softnash_study.simulator.fastpath import simulate_metrics  # noqa: E402
-from softnash_study.simulator.power import _gains, run_chunk, simulate_study_metrics  # noqa: E402
+from softnash_study.simulator.power import run_chunk, simulate_study_metrics  # noqa: E402
 from softnash_study.simulator.study import simulate_study  # noqa: E402
 
 _LP = None
@@ -51,19 +50,42 @@ def _rows(args) -> float:
     """Simulate the given participants of a study (metrics only); returns the CPU time used."""
     n, seed, ids = args
     t0 = time.process_time()
-    p = _LP.protocol
-    sched = make_schedule(_LP, participants=n, seed=seed)
-    for row in sched.participants:
-        if row.id in ids:
-            specs = [TrialSpec(row.id, participant_seed(seed, row.id), i + 1, t.mode, int(t.seed))
-                     for i, t in enumerate(row.trials)]
-            simulate_metrics(p, specs, gains=_gains(_LP), batch=len(specs))
+    simulate_study_metrics(_LP, n, seed, participants=ids)
     return time.process_time() - t0
 
 
 def _chunk(args) -> int:
     n, seed, a, b = args
     return len(run_chunk(_LP, n, seed, a, b))
+
+
+def _breakdown(lp, n: int) -> tuple[float, float]:
+    """CPU of one study (best of 2): setup ms per trial, step-loop ns per trial-step (the loop timed per call)."""
+    from softnash_study.simulator import fastpath
+
+    loop = fastpath.metrics_kernel
+    spent = [0.0]
+
+    def timed(*a):
+        t = time.process_time()
+        loop(*a)
+        spent[0] += time.process_time() - t
+
+    fastpath.metrics_kernel = timed
+    best = None
+    try:
+        for seed in (31, 32):
+            spent[0] = 0.0
+            t0 = time.process_time()
+            simulate_study_metrics(lp, n, seed)
+            total = time.process_time() - t0
+            best = min(best or (total, spent[0]), (total, spent[0]))
+    finally:
+        fastpath.metrics_kernel = loop
+    p = lp.protocol
+    trials = n * len(p.modes)
+    total, in_loop = best
+    return (total - in_loop) / trials * 1e3, in_loop / (trials * p.trial.n_samples) * 1e9
 
 
 def main() -> None:
@@ -115,6 +137,10 @@ def main() -> None:
     for _ in range(reps):
         study_tests(trials, modes=p.mode_names, contrasts=cs)
     print(f"  planned tests of one study ({len(cs)} contrasts, closed forms): {(time.perf_counter() - t0) / reps * 1e3:.1f} ms")
+    setup_ms, loop_ns = _breakdown(lp, n)
+    print(f"  one study in one process: step loop {loop_ns:.0f} ns per trial-step "
+          f"({loop_ns * n * len(p.modes) * p.trial.n_samples * 1e-9:.2f} s), setup {setup_ms:.2f} ms per trial "
+          f"({setup_ms * n * len(p.modes) / 1e3:.2f} s) CPU")
     est = 4 * 500 * (8 + 12 + 16 + 24) / 4 / n * (thr / args.studies)
     print(f"  a 4 x 500 analysis at n = 8, 12, 16, 24 would take about {est / 60:.0f} min at this rate")
     print(f"load average after: {os.getloadavg()[0]:.2f}")

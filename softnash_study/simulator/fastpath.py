@@ -164,14 +164,19 @@ def simulate_metrics(protocol, specs: Sequence[TrialSpec], *, gains: Optional[St
 
 
 class _Scratch:
-    """Work arrays of a batch, reused from batch to batch (no fresh pages per trial)."""
+    """Work arrays for batches of up to ``B`` trials of ``n`` steps, reused from batch to batch (no fresh pages per
+    trial); a smaller batch uses the first rows (:meth:`take`)."""
 
     def __init__(self, B: int, n: int):
-        self.key = (B, n)
+        self.B, self.n = B, n
         self.Q = np.zeros((B, n, 3))
         self.QD = np.zeros((B, n, 3))
         self.noise = np.zeros((B, 6))
         self.sums = np.zeros((B, 5))
+
+    def take(self, B: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``Q, QD, noise, sums`` for a batch of ``B`` trials (C-contiguous views of the first ``B`` rows)."""
+        return self.Q[:B], self.QD[:B], self.noise[:B], self.sums[:B]
 
 
 _SCRATCH: dict = {}
@@ -179,7 +184,7 @@ _SCRATCH: dict = {}
 
 def _scratch(B: int, n: int) -> _Scratch:
     sc = _SCRATCH.get("last")
-    if sc is None or sc.key != (B, n):
+    if sc is None or sc.n != n or sc.B < B:
         sc = _SCRATCH["last"] = _Scratch(B, n)
     return sc
 
@@ -200,7 +205,7 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[Tria
     sensor = protocol.device.sim
     noise_scale = np.array([sensor.position_noise_m] * 3 + [sensor.velocity_noise_m_s] * 3)
     B = len(specs)
-    sc = _scratch(B, n)
+    Q, QD, noise, sums = _scratch(B, n).take(B)
     ops, G, k_uh = [], [], []
     for b, s in enumerate(specs):
         try:
@@ -214,21 +219,20 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[Tria
         key = (s.participant_seed, s.mode)
         if key not in khs:
             khs[key] = human_gains(protocol, prm, mg, plant=plant)
-        _, op = trial_inputs(protocol, mg, prm, s.trial_seed, n, plant=plant, K_h=khs[key], out=(sc.Q[b], sc.QD[b]))
+        _, op = trial_inputs(protocol, mg, prm, s.trial_seed, n, plant=plant, K_h=khs[key], out=(Q[b], QD[b]))
         ops.append(op)
         G.append(mg.G)
         k_uh.append(mg.k_uh)
     # the simulator's world and servo step for these trials: their parameters and state, with a sliding
     # window of history rows instead of the whole trial's
     rows = max(op.delay_steps for op in ops) + chunk + WINDOW_SLACK
-    world = SimWorld(trials=ops, target=sc.Q, sensor=sensor, n_samples=n, chunk=chunk,
+    world = SimWorld(trials=ops, target=Q, sensor=sensor, n_samples=n, chunk=chunk,
                      window=sensor_window(protocol), dt=protocol.trial.dt, dtype=np.float64, history_rows=rows)
-    servo = ServoStep.for_protocol(protocol, G=np.array(G), k_uh=np.array(k_uh), target=sc.Q, target_velocity=sc.QD,
+    servo = ServoStep.for_protocol(protocol, G=np.array(G), k_uh=np.array(k_uh), target=Q, target_velocity=QD,
                                    record_human_command=False)
     gens = tuple(np.random.default_rng(op.sensor_seed) for op in ops)
-    sums = sc.sums
     metrics_kernel(n, gens, noise_scale, _metrics_servo_arrays(servo), servo.chunk, world.kernel_arrays(),
-                   world.participant_arrays(), world.chunk, sc.noise, sums)
+                   world.participant_arrays(), world.chunk, noise, sums)
     dt = protocol.trial.dt
     res = []
     for b in range(B):

@@ -128,7 +128,6 @@ def advance_kernel(F, F_ol, env, k, deviating, K_co, AB, xu, hist_row):
     ``e != 0``: for the others it is a zero, and subtracting it changes nothing); ``hist_row`` holds
     the chunk's open-loop part of the participant's force and gets ``- e K_co x``.
     """
-    tmp = np.empty(6)
     for b in range(xu.shape[0]):
         for i in range(3):
             xu[b, 6 + i] = F[b, i] + F_ol[b, i]
@@ -141,13 +140,14 @@ def advance_kernel(F, F_ol, env, k, deviating, K_co, AB, xu, hist_row):
                 acc *= e
                 xu[b, 6 + i] -= acc
                 hist_row[b, i] -= acc
+        # x <- [A | B] [x; u]: the old [x; u] read first (no work array: an allocation per step cost ~10 % of the
+        # loop), each row summed from 0.0 in the order j = 0 .. 8
+        x0, x1, x2, x3, x4, x5, x6, x7, x8 = (xu[b, 0], xu[b, 1], xu[b, 2], xu[b, 3], xu[b, 4], xu[b, 5], xu[b, 6],
+                                              xu[b, 7], xu[b, 8])
         for i in range(6):
-            acc = 0.0
-            for j in range(9):
-                acc += AB[b, i, j] * xu[b, j]
-            tmp[i] = acc
-        for i in range(6):
-            xu[b, i] = tmp[i]
+            xu[b, i] = (((((((((0.0 + AB[b, i, 0] * x0) + AB[b, i, 1] * x1) + AB[b, i, 2] * x2) + AB[b, i, 3] * x3)
+                          + AB[b, i, 4] * x4) + AB[b, i, 5] * x5) + AB[b, i, 6] * x6) + AB[b, i, 7] * x7)
+                       + AB[b, i, 8] * x8)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -59,8 +59,14 @@ def _gains(loaded):
     return _GAINS[loaded.sha256]
 
 
-def simulate_study_metrics(loaded, n: int, seed: int) -> list[dict]:
-    """Every trial's metrics of one simulated study of ``n`` participants (schedule and participants from ``seed``)."""
+#: trials per compiled batch: two participants' (the step loop's fixed work per step is shared by more trials,
+#: ~10 % less CPU per trial than one participant's 8; larger batches only add memory, 2.9 MB per trial)
+BATCH_TRIALS = 16
+
+
+def simulate_study_metrics(loaded, n: int, seed: int, *, participants: Optional[Sequence[str]] = None) -> list[dict]:
+    """Every trial's metrics of one simulated study of ``n`` participants (schedule and participants from ``seed``),
+    participant by participant in the schedule's order; ``participants``: only those IDs (a share of the study)."""
     from softnash_study.simulator.fastpath import simulate_metrics
     from softnash_study.config.schedule import make_schedule
     from softnash_study.simulator.batch import TrialSpec
@@ -68,16 +74,16 @@ def simulate_study_metrics(loaded, n: int, seed: int) -> list[dict]:
 
     p = loaded.protocol
     sched = make_schedule(loaded, participants=n, seed=seed)
-    gains = _gains(loaded)
-    out = []
+    specs = []
     for row in sched.participants:
-        ps = participant_seed(seed, row.id)
-        specs = [TrialSpec(participant=row.id, participant_seed=ps, trial_index=i + 1, mode=t.mode,
-                           trial_seed=int(t.seed)) for i, t in enumerate(row.trials)]
-        for spec, m in zip(specs, simulate_metrics(p, specs, gains=gains, batch=len(specs))):
-            out.append({"participant": spec.participant, "mode": spec.mode, "complete": m.complete,
-                        "rms_mm": m.rms_mm, "conflict_J": m.conflict_J, "nfi": m.nfi})
-    return out
+        if participants is None or row.id in participants:
+            ps = participant_seed(seed, row.id)
+            specs += [TrialSpec(participant=row.id, participant_seed=ps, trial_index=i + 1, mode=t.mode,
+                                trial_seed=int(t.seed)) for i, t in enumerate(row.trials)]
+    # a trial's metrics do not depend on the batch it runs in (every random stream is its own)
+    return [{"participant": spec.participant, "mode": spec.mode, "complete": m.complete, "rms_mm": m.rms_mm,
+             "conflict_J": m.conflict_J, "nfi": m.nfi}
+            for spec, m in zip(specs, simulate_metrics(p, specs, gains=_gains(loaded), batch=BATCH_TRIALS))]
 
 
 def run_chunk(loaded, n: int, seed: int, start: int, stop: int) -> list[dict]:
