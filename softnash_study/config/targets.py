@@ -32,7 +32,6 @@ from __future__ import annotations
 from typing import NamedTuple, Optional
 
 import numpy as np
-from scipy.signal import lfilter
 from numba import njit
 
 from softnash_study.config.protocol import Target, Workspace, as_vector3
@@ -111,11 +110,10 @@ def generate_target(*, target: Target, workspace: Workspace, n_samples: int, dt:
     # warm-up: 5 time constants per stage, so the path is stationary from its first sample
     warm = int(np.ceil(5.0 * (target.filter_order + 1) / wc / hc))
     u = rng.standard_normal((n_c + warm, 3))
-    b_coef, a_coef = [1.0 - a], [1.0, -a]
-    y = lfilter(b_coef, a_coef, u, axis=0)  # the bounded random walk
+    y = first_order_lowpass(u, a)  # the bounded random walk
     inp = y
     for _ in range(target.filter_order):
-        inp, y = y, lfilter(b_coef, a_coef, y, axis=0)
+        inp, y = y, first_order_lowpass(y, a)
     dy = wc * (inp - y)  # y' = wc (input - y) of the last stage
     y, dy = y[warm:], dy[warm:]
     scale = as_vector3(target.amplitude_m) / np.maximum(y.std(axis=0), 1e-12)
@@ -136,6 +134,32 @@ def generate_target(*, target: Target, workspace: Workspace, n_samples: int, dt:
         dq[:m] = ds_[:, None] * off + s_[:, None] * dq[:m]
         q[:m] = centre + s_[:, None] * off
     return TargetPath(position=q, velocity=dq)
+
+
+def first_order_lowpass(x: np.ndarray, a: float, z0: Optional[np.ndarray] = None) -> np.ndarray:
+    """``y[k] = a y[k-1] + (1 - a) x[k]`` down each column of ``x`` (N, m), started at ``a y[-1] = z0`` (default 0).
+
+    Value for value what ``scipy.signal.lfilter([1 - a], [1, -a], x, axis=0, zi=z0)`` returns (its direct
+    form II transposed: ``y = z + (1 - a) x``, ``z = a y``), compiled: one call per signal instead of the
+    general filter's setup, which cost more than the filtering for these 6000-sample signals.
+    """
+    x = np.ascontiguousarray(x, dtype=float)
+    z = np.zeros(x.shape[1]) if z0 is None else np.ascontiguousarray(z0, dtype=float).reshape(x.shape[1])
+    out = np.empty_like(x)
+    lowpass_kernel(x, float(a), z, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def lowpass_kernel(x, a, z0, out):
+    """:func:`first_order_lowpass` into ``out``."""
+    b0 = 1.0 - a
+    for j in range(x.shape[1]):
+        z = z0[j]
+        for k in range(x.shape[0]):
+            y = z + b0 * x[k, j]
+            out[k, j] = y
+            z = a * y
 
 
 @njit(cache=True, nogil=True)

@@ -38,10 +38,9 @@ from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
-from scipy.signal import lfilter
 
 from softnash_study.config.protocol import Population, Protocol, as_vector3
-from softnash_study.config.targets import TargetPath, upsample_factor
+from softnash_study.config.targets import TargetPath, first_order_lowpass, upsample_factor
 from softnash_study.control.dynamics import stylus_model
 from softnash_study.control.game import human_best_response
 from softnash_study.control.modes import ModeGains, human_weights
@@ -259,7 +258,7 @@ def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mod
     # fixture's force limit, so the expected force saturates at safety.max_force_N
     K_fp = np.asarray(mode.K_eff)[:, :3]
     comp = _rows_times(d_c, K_fp)
-    cn = np.linalg.norm(comp, axis=1, keepdims=True)
+    cn = np.sqrt(np.add.reduce(comp * comp, axis=1, keepdims=True))  # the row norms (numpy's norm, without its copies)
     comp *= np.minimum(1.0, protocol.safety.max_force_N / np.maximum(cn, 1e-12))
     drive_c = _rows_times(g_hat, K_h[:, :3]) + _rows_times(gd_f, K_h[:, 3:]) + gd_f * b_tot + comp
     # remnant: white noise low-passed at 1 Hz, scaled to remnant_N
@@ -281,6 +280,4 @@ def _rows_times(x: np.ndarray, M: np.ndarray) -> np.ndarray:
 
 def _lowpass(x: np.ndarray, a: float) -> np.ndarray:
     """First-order low-pass ``y[k] = a y[k-1] + (1 - a) x[k]`` started at ``y[-1] = x[0]`` (no start transient)."""
-    zi = (a * x[0])[None, :]
-    y, _ = lfilter([1 - a], [1, -a], x, axis=0, zi=zi)
-    return y
+    return first_order_lowpass(x, a, a * x[0])

@@ -110,3 +110,20 @@ def test_hermite_upsampling_equals_its_formula(n):
     np.testing.assert_allclose(out_y, ref_y, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(out_dy, ref_dy, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(out_y[::factor], y[: len(out_y[::factor])])  # the coarse samples themselves
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_compiled_first_order_lowpass_equals_scipys_filter(seed):
+    """``y[k] = a y[k-1] + (1 - a) x[k]``, value for value as ``lfilter([1 - a], [1, -a], x, axis=0, zi)``."""
+    from scipy.signal import lfilter
+
+    from softnash_study.config.targets import first_order_lowpass
+
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal((int(rng.integers(2, 7000)), 3)) * 10.0 ** rng.uniform(-6, 3)
+    a = float(np.exp(-2 * np.pi * rng.uniform(0.05, 5.0) * 0.01))
+    assert np.array_equal(first_order_lowpass(x, a), lfilter([1.0 - a], [1.0, -a], x, axis=0))
+    ref, _ = lfilter([1 - a], [1, -a], x, axis=0, zi=(a * x[0])[None, :])
+    assert np.array_equal(first_order_lowpass(x, a, a * x[0]), ref)
+    y = first_order_lowpass(x, a)  # and the recursion itself, on a column
+    assert y[0, 0] == (1.0 - a) * x[0, 0] and y[5, 1] == a * y[4, 1] + (1.0 - a) * x[5, 1]
