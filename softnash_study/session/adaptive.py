@@ -26,11 +26,18 @@ recommendation (the recommendation is never replaced).
 
 Blinding: the participant never sees tau; a blind session shows the experimenter only the
 tuning progress (``tuning trial 3 of 10``), never a tau.
+
+On the Omega.6 the optimiser runs in a worker process (:class:`Optimiser`): a GP fit holds the
+GIL in stretches of 10-30 ms (scikit-learn, scipy's L-BFGS), long enough to starve the idle
+service's 1 kHz zero-force commands past the device's 20 ms watchdog; in its own process it
+cannot, and the session only waits for the answer.  The same functions with the same inputs
+give the same choices in either process.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from typing import Any, Optional
 
 from softnash_study.clock import now_iso
@@ -58,9 +65,16 @@ def _history(s, data):
 
 
 def adhoc_gains(s, name: str, tau: float):
-    """The gains of a softnash mode ``name`` at ``tau`` with the protocol's weights (as a NASH mode's)."""
+    """The gains of a softnash mode ``name`` at ``tau`` with the protocol's weights (as a NASH mode's);
+    from the grid's gains when :func:`check_hardware_range` computed them (on the Omega.6: no Riccati
+    solve between trials, where it would hold the GIL for 10-20 ms)."""
+    import dataclasses
+
     from softnash_study.control.modes import mode_gains, protocol_velocity_window_s
 
+    known = (getattr(s, "grid_gains", None) or {}).get(float(tau))
+    if known is not None:
+        return dataclasses.replace(known, name=name)
     return mode_gains(s.gains.model, s.p.controller, Mode(name=name, kind="softnash", tau=float(tau)),
                       P_literal=s.gains.P, velocity_window_s=protocol_velocity_window_s(s.p))
 
@@ -85,12 +99,84 @@ class TunedTrial:
         return tuning_attrs(self.index, self.choice, row)
 
 
+def _exit_with_parent() -> None:
+    """In the worker: exit as soon as the session's process is gone (also after its SIGKILL)."""
+    import multiprocessing
+    import threading
+    from multiprocessing.connection import wait
+
+    parent = multiprocessing.parent_process()
+
+    def watch() -> None:
+        wait([parent.sentinel])
+        os._exit(0)
+
+    if parent is not None:
+        threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+class Optimiser:
+    """The optimiser's calls (:mod:`softnash_study.tuning.optimiser`), in this process, or with
+    ``separate`` in one worker process started (and warmed up) before the device opens.  If the
+    worker dies, the calls continue in this process (``say`` tells the experimenter): the same
+    function of the same history, so the same choices."""
+
+    def __init__(self, *, separate: bool, say=None):
+        self._pool = None
+        self._say = say or (lambda text: None)
+        if not separate:
+            warm_up()
+            return
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_exit_with_parent)
+        self._call(warm_up)
+
+    @property
+    def separate(self) -> bool:
+        return self._pool is not None
+
+    def _call(self, fn, *args):
+        from concurrent.futures.process import BrokenProcessPool
+
+        if self._pool is not None:
+            try:
+                return self._pool.submit(fn, *args).result()
+            except BrokenProcessPool:
+                self._say("warning: the optimiser's worker process ended; choosing tau in the session's process "
+                          "from now on (the same choices)")
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+        return fn(*args)
+
+    def choose_next(self, *args):
+        from softnash_study.tuning.optimiser import choose_next
+
+        return self._call(choose_next, *args)
+
+    def recommend(self, *args):
+        from softnash_study.tuning.optimiser import recommend
+
+        return self._call(recommend, *args)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+def _optimiser(s) -> Optimiser:
+    if getattr(s, "optimiser", None) is None:  # not started with the device (a check, a test): in-process
+        s.optimiser = Optimiser(separate=False)
+    return s.optimiser
+
+
 def trial_gains(s, nxt) -> tuple[Any, Optional[TunedTrial]]:
     """The mode gains of trial ``nxt``; for a TUNE trial also its choice (see the module docstring)."""
     if nxt.mode not in ADAPTIVE_MODES:
         return s.gains.mode(nxt.mode), None
-    from softnash_study.tuning.optimiser import choose_next
-
     if nxt.mode == RECOMMENDED_MODE:
         ensure_recommendation(s)
         data = _stored(s)
@@ -102,7 +188,7 @@ def trial_gains(s, nxt) -> tuple[Any, Optional[TunedTrial]]:
         s.ui.experimenter(f"trial {nxt.index}: the recommended tau" + ("" if s.ui.blind else f" {tau:.3g}"))
         return adhoc_gains(s, RECOMMENDED_MODE, tau), None
     taus, costs = _history(s, _stored(s))
-    choice = choose_next(s.p.tuning, s.pid, taus, costs)
+    choice = _optimiser(s).choose_next(s.p.tuning, s.pid, taus, costs)
     n = len(taus) + 1
     total = s.p.tuning.tuning_trials
     if s.ui.blind:
@@ -124,7 +210,6 @@ def ensure_recommendation(s) -> None:
     """Commit ``/tuning`` once no TUNE trial is due and its questionnaires are answered (a no-op if
     it is stored, or the protocol is not adaptive)."""
     from softnash_study import storage
-    from softnash_study.tuning.optimiser import recommend
     from softnash_study.tuning.record import recommendation_dict
 
     if not is_adaptive(s) or not s.path.exists():
@@ -139,7 +224,7 @@ def ensure_recommendation(s) -> None:
     if len(taus) < 2:
         raise InputError(f"{s.path}: only {len(taus)} tuning trial(s) complete; a recommendation needs 2 "
                          "(undo a skip with u N)")
-    rec = recommend(s.p.tuning, s.pid, taus, costs)
+    rec = _optimiser(s).recommend(s.p.tuning, s.pid, taus, costs)
     text = f"tau {rec.tau:.6g} (95 % {rec.tau_low:.6g} to {rec.tau_high:.6g}) from {len(taus)} tuning trials"
     storage.commit_recommendation(s.path, recommendation_dict(rec, len(taus)),
                                   events=[storage.Event(now_iso(), "recommendation", None, text)])
@@ -171,12 +256,14 @@ def menu_refusal(path, planned, n: int, action: str) -> Optional[str]:
 
 def check_hardware_range(s) -> None:
     """On the Omega.6 every tau the optimiser may choose is held to the released-stylus check of the
-    protocol's modes (:func:`~softnash_study.session.opening.refuse_active_modes`): the whole grid, up front."""
+    protocol's modes (:func:`~softnash_study.session.opening.refuse_active_modes`): the whole grid, up front
+    (and its gains kept, ``s.grid_gains``: every choice and the recommendation is a grid point)."""
     from softnash_study.tuning.optimiser import tau_grid
 
     if not (is_adaptive(s) and s.hardware):
         return
-    active = [float(t) for t in tau_grid(s.p.tuning) if adhoc_gains(s, TUNE_MODE, float(t)).release.grows]
+    s.grid_gains = {float(t): adhoc_gains(s, TUNE_MODE, float(t)) for t in tau_grid(s.p.tuning)}
+    active = [t for t, g in s.grid_gains.items() if g.release.grows]
     if not active:
         return
     taus = f"tau {active[0]:.4g}" + (f" to {active[-1]:.4g}" if len(active) > 1 else "")

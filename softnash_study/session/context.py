@@ -48,6 +48,8 @@ class Session:
     info: Any = None  # the open device's DeviceInfo
     streams: Any = None  # the session's SessionStreams (LSL, or a do-nothing stand-in)
     participant_info: Any = None  # storage.ParticipantInfo of a new session's form (stored with the file)
+    optimiser: Any = None  # session.adaptive.Optimiser of an adaptive session (started before the device opens)
+    grid_gains: Any = None  # adaptive on hardware: {tau: ModeGains} of the tuning grid, computed before the device opens
 
     @property
     def p(self):

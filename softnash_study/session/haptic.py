@@ -82,10 +82,11 @@ def check_same_unit(path: Path, info, *, force: bool, ui: SessionUI) -> None:
 def warm_up(ui: SessionUI, protocol, mode) -> None:
     """Before the device is open, everything that would hold the GIL for long once forces are on (and
     starve the idle service past the device watchdog): compile (or load from numba's cache) and run the
-    servo kernels once, with one clear error when no cache folder is writable; import the modules the
+    servo kernels and the target generator once, with one clear error when no cache folder is writable; import the modules the
     session loads lazily; collect and freeze the start-up heap, so that later collections (the automatic
     ones, and the one before each trial) walk only new objects (a full collection here takes ~0.5 s)."""
     import softnash_study.analysis.metrics  # noqa: F401  (imported here: the per-trial summary line)
+    from softnash_study.config.targets import generate_target
     from softnash_study.servo.pacer import freeze_heap
     from softnash_study.servo.step import ServoStep
 
@@ -99,6 +100,9 @@ def warm_up(ui: SessionUI, protocol, mode) -> None:
                                        target_velocity=q)
         for k in range(4):
             servo.step(k, np.zeros((1, 6)), k == 1)
+        # the target generator's kernels too (loading them from the cache at the first trial took 17-50 ms)
+        generate_target(target=protocol.target, workspace=protocol.safety.workspace, n_samples=protocol.trial.n_samples,
+                        dt=protocol.trial.dt, seed=0)
     except SoftNashError:
         raise
     except Exception as exc:  # numba's own errors (no writable cache folder, a broken cache)

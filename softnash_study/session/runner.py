@@ -264,8 +264,8 @@ def _open(s: Session, opts: SessionOptions):
     """The servo kernels warmed, the participant window and the device (not yet open)."""
     p = s.p
     haptic.warm_up(s.ui, p, s.gains.modes[0])  # no compilation, no long collection once forces are on
-    if adaptive.is_adaptive(s):
-        adaptive.warm_up()  # nor the optimiser's first import and fit between two trials
+    if adaptive.is_adaptive(s):  # nor the optimiser's first import and fit between two trials; on the
+        s.optimiser = adaptive.Optimiser(separate=s.hardware, say=s.ui.experimenter)  # Omega.6: own process (GIL)
     s.display = start_display(opts, p, s.hardware, s.backend == "mouse", s.ui)
     s.device = haptic.open_device(s.backend, s.loaded, s.pid, s.display, ui=s.ui, interactive=s.interactive,
                                   no_watchdog=opts.no_watchdog)
@@ -294,6 +294,8 @@ def _with_device(s: Session, opts: SessionOptions, new: bool) -> None:
     finally:
         s.streams.close(status)
         s.ui.streams = None
+        if s.optimiser is not None:
+            s.optimiser.close()
         if s.display is not None:
             s.display.close()
     s.result.trials = file_table(s.path)  # every trial in the file, from all runs of the command

@@ -311,3 +311,73 @@ def test_the_omega6_keeps_its_zero_force_commands_while_the_optimiser_chooses(tm
     for t in d.trials:
         assert t.attrs["forces_off_cause"] == "" and t.attrs["idle_max_gap_ms"] < 20 + slack_ms
     assert "omega6" in r.err and "(hidden)" in r.err  # the Omega.6 is blind by default
+
+
+def test_the_omega6_optimiser_runs_in_its_own_process_and_chooses_the_same(tmp_path):
+    """The worker process (on the Omega.6: the GP fits cannot hold the session's GIL) gives exactly the
+    in-process choices and recommendation for the same history; and the grid's gains are the ad-hoc mode's."""
+    import os
+
+    from softnash_study.session.adaptive import Optimiser, adhoc_gains, check_hardware_range
+
+    tuning = load_protocol(ADAPTIVE).protocol.tuning
+    taus, costs = [1.1, 0.33, 3.6, 0.5, 7.0], [3.1, 2.0, 4.0, 2.5, 5.5]
+    here, there = Optimiser(separate=False), Optimiser(separate=True)
+    try:
+        assert there._pool.submit(os.getpid).result() != os.getpid()
+        for k in (2, 3, 5):
+            a, b = here.choose_next(tuning, "P07", taus[:k], costs[:k]), there.choose_next(tuning, "P07", taus[:k], costs[:k])
+            assert repr(a) == repr(b)
+        assert here.recommend(tuning, "P07", taus, costs) == there.recommend(tuning, "P07", taus, costs)
+    finally:
+        there.close()
+    assert there._pool is None
+    s, _ = _hardware_session(load_protocol(ADAPTIVE).protocol)
+    check_hardware_range(s)
+    grid = optimiser.tau_grid(tuning)
+    assert sorted(s.grid_gains) == sorted(float(t) for t in grid)
+    fresh = adhoc_gains(SimpleNamespace(p=s.p, gains=s.gains), "RECOMMENDED", float(grid[77]))
+    cached = adhoc_gains(s, "RECOMMENDED", float(grid[77]))
+    assert cached.name == fresh.name == "RECOMMENDED" and np.array_equal(cached.G, fresh.G) and cached.tau == fresh.tau
+
+
+WORKER_SCRIPT = """
+import os, sys, time
+from softnash_study.session.adaptive import Optimiser
+if __name__ == "__main__":
+    o = Optimiser(separate=True)
+    print(o._pool.submit(os.getpid).result(), flush=True)
+    time.sleep(120)
+"""
+
+
+def test_the_optimiser_worker_ends_with_a_killed_session_and_a_dead_worker_is_replaced(tmp_path):
+    """SIGKILL of the session's process leaves no worker behind (it watches its parent); a worker that
+    dies mid-session is replaced by the same calls in the session's process, with one warning."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from softnash_study.session.adaptive import Optimiser
+
+    script = tmp_path / "session.py"
+    script.write_text(WORKER_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    worker = int(proc.stdout.readline())
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    deadline = time.monotonic() + 20
+    while Path(f"/proc/{worker}").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not Path(f"/proc/{worker}").exists(), "the optimiser's worker outlived the killed session"
+
+    tuning = load_protocol(ADAPTIVE).protocol.tuning
+    said: list[str] = []
+    opt = Optimiser(separate=True, say=said.append)
+    os.kill(opt._pool.submit(os.getpid).result(), signal.SIGKILL)
+    time.sleep(0.5)
+    taus, costs = [1.1, 0.33, 3.6], [3.1, 2.0, 4.0]
+    got = opt.choose_next(tuning, "P07", taus, costs)
+    assert not opt.separate and said and said[0].startswith("warning: the optimiser's worker process ended")
+    assert repr(got) == repr(optimiser.choose_next(tuning, "P07", taus, costs))
