@@ -210,3 +210,22 @@ def verify_file(path: PathLike) -> list[str]:
             return problems + bad
     except StorageError as exc:
         return [str(exc)]
+
+
+def verify_paths(paths: list[PathLike]) -> list[tuple[Path, list[str]]]:
+    """:func:`verify_file` of each file of ``paths`` and of every ``*.h5`` in each folder (sorted),
+    as (file, problems); a path that does not exist, or a folder without ``*.h5``, is an InputError."""
+    from softnash_study.errors import InputError
+
+    files: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(q for q in p.glob("*.h5") if q.is_file())
+            if not found:
+                raise InputError(f"{p}: no .h5 file in this folder")
+            files += found
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise InputError(f"{p}: no such file or folder")
+    return [(f, verify_file(f)) for f in files]
