@@ -22,7 +22,8 @@ def verify_cmd(
     from softnash_study.storage.verify import verify_paths
 
     damaged = 0
-    for path, problems in verify_paths(paths):
+    checked = verify_paths(paths)
+    for path, problems in checked:
         if problems:
             damaged += 1
             for line in problems:
@@ -30,5 +31,5 @@ def verify_cmd(
         else:
             typer.echo(f"{path}: intact")
     if damaged:
-        typer.echo(f"Error: {damaged} of the files checked are damaged", err=True)
+        typer.echo(f"Error: {damaged} of {len(checked)} file(s) failed the check", err=True)
         raise typer.Exit(6)

@@ -47,7 +47,7 @@ def test_a_flipped_byte_in_a_chunk_is_found(tmp_path):
     code, out, err = verify(path)
     assert code == 6 and out == ""
     lines = err.splitlines()
-    assert lines[-1] == "Error: 1 of the files checked are damaged"
+    assert lines[-1] == "Error: 1 of 1 file(s) failed the check"
     assert any(line.startswith(f"{path}: damaged: /{name}") for line in lines), err
 
 
