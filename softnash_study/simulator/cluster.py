@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 import warnings
+from contextlib import contextmanager
 from typing import Optional
 
 from softnash_study import __version__
@@ -39,11 +42,28 @@ def dask_client(scheduler: Optional[str], workers: int, *, command: str):
         except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
     n = workers or os.cpu_count() or 1
-    with warnings.catch_warnings():  # its status HTTP server moves to a free port when 8787 is taken: fine
+    with warnings.catch_warnings(), _ctrl_c_for_the_driver_only():
+        # its status HTTP server moves to a free port when 8787 is taken: fine
         warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=logging.CRITICAL)  # task errors reach us through the futures
     return Client(cluster), cluster
+
+
+@contextmanager
+def _ctrl_c_for_the_driver_only():
+    """Start the local workers with SIGINT ignored (a child process inherits an ignored signal, and Python then
+    installs no KeyboardInterrupt handler of its own).  Ctrl-C at a terminal signals the whole foreground process
+    group: the driver saves what is done, says so in one line and closes the cluster; workers that took the signal
+    too would each print a traceback on the way out.  The driver's own handler is restored at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def check_workers(client, scheduler: Optional[str]) -> int:

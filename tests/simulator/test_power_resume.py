@@ -64,6 +64,44 @@ def test_killed_run_continues_from_its_chunks_and_ends_as_an_uninterrupted_run(t
     assert (out / "power.json").read_text() == before
 
 
+def _wait_for_chunks(proc, out: Path, count: int) -> None:
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and len(list((out / "chunks").glob("*.json"))) < count:
+        assert proc.poll() is None, proc.stderr.read().decode()
+        time.sleep(0.05)
+
+
+def test_ctrl_c_at_a_terminal_is_one_line_and_the_rerun_continues(tmp_path):
+    """Ctrl-C at a terminal signals the whole foreground process group, the local dask workers too: the
+    driver says in one line what is saved; no worker prints a traceback; a rerun continues."""
+    out = tmp_path / "o"
+    proc = subprocess.Popen(_cmd(out, *ARGS, "--workers", "2"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)  # its own process group, as a terminal's foreground job
+    try:
+        _wait_for_chunks(proc, out, 2)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(30)
+    err = err.decode()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("Error: interrupted: ") and last.endswith("run the same command again to continue"), err
+    saved = 2 * len(list((out / "chunks").glob("*.json")))  # 2 studies per chunk
+    assert f"Error: interrupted: {saved} studies are saved in {out}" in last
+    again = subprocess.Popen(_cmd(out, *ARGS, "--workers", "1"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             start_new_session=True)
+    try:
+        line = again.stderr.readline().decode()
+        assert line.startswith(f"continuing: {saved} of 80 studies already saved"), line
+    finally:
+        os.killpg(again.pid, signal.SIGKILL)
+        again.wait(30)
+
+
 @pytest.mark.parametrize("args,message", [
     (["--participants", "4,x"], "Error: --participants: expected comma-separated integers"),
     (["--participants", "1,4"], "Error: --participants: every sample size must be an integer >= 2"),
