@@ -159,7 +159,7 @@ def simulate_metrics(protocol, specs: Sequence[TrialSpec], *, gains: Optional[St
     khs: dict = {}
     out: list[TrialSums] = []
     for i in range(0, len(specs), batch):
-        out += _run_batch(protocol, specs[i:i + batch], gains, n, chunk, params_cache, khs)
+        out += _run_batch(protocol, specs[i:i + batch], gains, n, chunk, params_cache, khs, slots=batch)
     return out
 
 
@@ -201,7 +201,7 @@ def _metrics_servo_arrays(servo: ServoStep):
     return arrays
 
 
-def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[TrialSums]:
+def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs, *, slots: int) -> list[TrialSums]:
     sensor = protocol.device.sim
     noise_scale = np.array([sensor.position_noise_m] * 3 + [sensor.velocity_noise_m_s] * 3)
     B = len(specs)
@@ -230,7 +230,11 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs) -> list[Tria
                      window=sensor_window(protocol), dt=protocol.trial.dt, dtype=np.float64, history_rows=rows)
     servo = ServoStep.for_protocol(protocol, G=np.array(G), k_uh=np.array(k_uh), target=Q, target_velocity=QD,
                                    record_human_command=False)
+    # The trials' generators go to the kernel as one tuple, whose length is part of the compiled signature:
+    # padded to the batch size (never drawn from), so a last, smaller batch (or another study size) loads
+    # the same compiled kernel from numba's cache instead of compiling one more (seconds, in every worker).
     gens = tuple(np.random.default_rng(op.sensor_seed) for op in ops)
+    gens += (gens[0],) * max(0, slots - len(gens))
     metrics_kernel(n, gens, noise_scale, _metrics_servo_arrays(servo), servo.chunk, world.kernel_arrays(),
                    world.participant_arrays(), world.chunk, noise, sums)
     dt = protocol.trial.dt

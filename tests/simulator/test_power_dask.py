@@ -73,10 +73,11 @@ def _warm_cache() -> None:
     from softnash_study.simulator.fastpath import simulate_metrics
     from softnash_study.config.protocol import load_protocol
     from softnash_study.simulator.batch import TrialSpec
+    from softnash_study.simulator.power import BATCH_TRIALS
 
     p = load_protocol("protocols/quick.yaml").protocol
     simulate_metrics(p, [TrialSpec("P01", 1, i + 1, m, 10 + i) for i, m in enumerate(p.mode_names)], n_samples=300,
-                     batch=len(p.modes))
+                     batch=BATCH_TRIALS)  # a smaller batch than power's, with power's compiled signature
 
 
 def _power(out: Path, *extra: str) -> subprocess.CompletedProcess:
