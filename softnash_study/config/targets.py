@@ -109,21 +109,23 @@ def generate_target(*, target: Target, workspace: Workspace, n_samples: int, dt:
     a = np.exp(-wc * hc)
     # warm-up: 5 time constants per stage, so the path is stationary from its first sample
     warm = int(np.ceil(5.0 * (target.filter_order + 1) / wc / hc))
-    u = rng.standard_normal((n_c + warm, 3))
+    u = np.empty((n_c + warm, 3))
+    standard_normal_kernel(rng, u)  # = rng.standard_normal((n_c + warm, 3)), drawn compiled
     y = first_order_lowpass(u, a)  # the bounded random walk
     inp = y
     for _ in range(target.filter_order):
         inp, y = y, first_order_lowpass(y, a)
     dy = wc * (inp - y)  # y' = wc (input - y) of the last stage
     y, dy = y[warm:], dy[warm:]
-    scale = as_vector3(target.amplitude_m) / np.maximum(y.std(axis=0), 1e-12)
-    centre = workspace.center
-    y = (y - y.mean(axis=0)) * scale
-    dy = dy * scale
+    mean, std = column_mean_std(y)  # = y.mean(axis=0), y.std(axis=0)
+    scale = as_vector3(target.amplitude_m) / np.maximum(std, 1e-12)
+    centre = np.asarray(workspace.center, dtype=float)
     half = np.maximum(workspace.half_size - target.margin_m, 1e-6)
-    th = np.tanh(y / half)
-    q_c = centre + half * th
-    dq_c = (1.0 - th * th) * dy
+    ratio = np.empty_like(y)
+    centre_scale_kernel(y, mean, scale, half, ratio)  # (y - mean) scale / half
+    th = np.tanh(ratio)
+    q_c, dq_c = np.empty_like(y), np.empty_like(y)
+    saturate_kernel(th, dy, scale, centre, half, q_c, dq_c)  # q_c = centre + half th, dq_c = (1 - th^2) dy scale
     q, dq = hermite_upsample(q_c, dq_c, factor, hc, n_samples, out=out)
     # start at the centre: blend in over start_at_center_s (only the first samples change)
     m = min(n_samples, int(np.ceil(target.start_at_center_s / dt)) + 1)
@@ -189,3 +191,52 @@ def hermite_kernel(y, dy, factor, h, n, out_y, out_dy):
             for r in range(min(factor, n - k0)):
                 out_y[k0 + r, j] = w[r, 0] * y0 + w[r, 1] * d0 + w[r, 2] * y1 + w[r, 3] * d1
                 out_dy[k0 + r, j] = w[r, 4] * y0 + w[r, 5] * d0 + w[r, 6] * y1 + w[r, 7] * d1
+
+
+@njit(cache=True, nogil=True)
+def standard_normal_kernel(rng, out):
+    """``out[...] = rng.standard_normal(out.shape)`` for a C-contiguous 2-D ``out``: the same draws in the same
+    order (numba's generator shares the stream of the numpy ``Generator`` it is given), at a third of the cost."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = rng.standard_normal()
+
+
+@njit(cache=True, nogil=True)
+def column_mean_std(y):
+    """``y.mean(axis=0)`` and ``y.std(axis=0)`` of a C-contiguous ``(N, m)`` array, value for value: numpy sums
+    down axis 0 row by row, ``mean = sum / N``, ``std = sqrt(sum((y - mean)^2) / N)``."""
+    n, m = y.shape
+    mean = np.zeros(m)
+    for k in range(n):
+        for j in range(m):
+            mean[j] += y[k, j]
+    for j in range(m):
+        mean[j] = mean[j] / n
+    var = np.zeros(m)
+    for k in range(n):
+        for j in range(m):
+            d = y[k, j] - mean[j]
+            var[j] += d * d
+    std = np.empty(m)
+    for j in range(m):
+        std[j] = np.sqrt(var[j] / n)
+    return mean, std
+
+
+@njit(cache=True, nogil=True)
+def centre_scale_kernel(y, mean, scale, half, out):
+    """``out = ((y - mean) * scale) / half`` (step 3 of the module docstring, in numpy's order)."""
+    for k in range(y.shape[0]):
+        for j in range(y.shape[1]):
+            out[k, j] = ((y[k, j] - mean[j]) * scale[j]) / half[j]
+
+
+@njit(cache=True, nogil=True)
+def saturate_kernel(th, dy, scale, centre, half, q, dq):
+    """Step 4: ``q = centre + half th``, ``q' = (1 - th^2) (dy scale)`` with ``th = tanh(y / h)``."""
+    for k in range(th.shape[0]):
+        for j in range(th.shape[1]):
+            t = th[k, j]
+            q[k, j] = centre[j] + half[j] * t
+            dq[k, j] = (1.0 - t * t) * (dy[k, j] * scale[j])

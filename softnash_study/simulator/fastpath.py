@@ -19,6 +19,10 @@ values (:func:`softnash_study.analysis.metrics.balanced_scores`).
 
 The sensor noise is drawn inside the loop from the trial's own generator, row by row:
 the same stream, value for value, as :class:`~softnash_study.simulator.world.SimWorld` draws a chunk at a time.
+
+Batches of up to 16 trials run in :func:`~softnash_study.simulator.lanes.lanes_kernel`, the same step
+written out for the trials side by side in vector registers (the same sums, bit for bit,
+tests/simulator/test_lanes.py); :func:`metrics_kernel` runs the others (``passivity: control``).
 """
 
 from __future__ import annotations
@@ -35,9 +39,10 @@ from softnash_study.errors import InputError
 from softnash_study.servo.kernel import servo_kernel, target_term_kernel
 from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
 from softnash_study.simulator.participant import draw_participant, human_gains, true_plant
-from softnash_study.servo.passivity import MODES
+from softnash_study.servo.passivity import MODES, passivity_mode
 from softnash_study.servo.step import ServoStep
 from softnash_study.simulator.batch import TrialSpec, trial_inputs
+from softnash_study.simulator.lanes import LANES, lanes_kernel
 from softnash_study.simulator.world import SimWorld, chunk_length, sensor_window
 
 #: history rows beyond the participant's longest look-back and one chunk (a slide every ~this many steps)
@@ -157,10 +162,19 @@ def simulate_metrics(protocol, specs: Sequence[TrialSpec], *, gains: Optional[St
     chunk = chunk_length(protocol)
     params_cache: dict = {}
     khs: dict = {}
+    lanes = _servo_on_lanes(protocol)
+    if lanes:
+        batch = min(batch, LANES)  # (a trial's metrics do not depend on its batch)
     out: list[TrialSums] = []
     for i in range(0, len(specs), batch):
-        out += _run_batch(protocol, specs[i:i + batch], gains, n, chunk, params_cache, khs, slots=batch)
+        out += _run_batch(protocol, specs[i:i + batch], gains, n, chunk, params_cache, khs, slots=batch, lanes=lanes)
     return out
+
+
+def _servo_on_lanes(protocol) -> bool:
+    """Whether :func:`~softnash_study.simulator.lanes.lanes_kernel` runs the batches: all but ``passivity: control``,
+    whose damping it does not compute (:func:`metrics_servo_arrays`)."""
+    return passivity_mode(protocol.safety.passivity_mode) != MODES["control"]
 
 
 class _Scratch:
@@ -189,7 +203,7 @@ def _scratch(B: int, n: int) -> _Scratch:
     return sc
 
 
-def _metrics_servo_arrays(servo: ServoStep):
+def metrics_servo_arrays(servo: ServoStep):
     """The servo step's arrays for the metrics-only loop: with ``safety.passivity: observe`` the observer only
     books the fixture's energy and sets the flags 64; it never changes the force sent (only ``control`` adds
     its damping, :func:`~softnash_study.servo.kernel.passivity_act`).  The loop keeps neither the energy nor
@@ -201,7 +215,7 @@ def _metrics_servo_arrays(servo: ServoStep):
     return arrays
 
 
-def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs, *, slots: int) -> list[TrialSums]:
+def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs, *, slots: int, lanes: bool) -> list[TrialSums]:
     sensor = protocol.device.sim
     noise_scale = np.array([sensor.position_noise_m] * 3 + [sensor.velocity_noise_m_s] * 3)
     B = len(specs)
@@ -231,12 +245,18 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs, *, slots: in
     servo = ServoStep.for_protocol(protocol, G=np.array(G), k_uh=np.array(k_uh), target=Q, target_velocity=QD,
                                    record_human_command=False)
     # The trials' generators go to the kernel as one tuple, whose length is part of the compiled signature:
-    # padded to the batch size (never drawn from), so a last, smaller batch (or another study size) loads
-    # the same compiled kernel from numba's cache instead of compiling one more (seconds, in every worker).
+    # padded (never drawn from) to LANES or the batch size, so a last, smaller batch (or another study size)
+    # loads the same compiled kernel from numba's cache instead of compiling one more (seconds, in every worker).
+    arrays = metrics_servo_arrays(servo)
+    on_lanes = lanes and arrays.pmode == MODES["off"] and B <= LANES
     gens = tuple(np.random.default_rng(op.sensor_seed) for op in ops)
-    gens += (gens[0],) * max(0, slots - len(gens))
-    metrics_kernel(n, gens, noise_scale, _metrics_servo_arrays(servo), servo.chunk, world.kernel_arrays(),
-                   world.participant_arrays(), world.chunk, noise, sums)
+    gens += (gens[0],) * max(0, (LANES if on_lanes else slots) - len(gens))
+    if on_lanes:
+        lanes_kernel(n, gens, noise_scale, arrays, servo.chunk, world.kernel_arrays(), world.participant_arrays(),
+                     world.chunk, sums)
+    else:
+        metrics_kernel(n, gens, noise_scale, arrays, servo.chunk, world.kernel_arrays(), world.participant_arrays(),
+                       world.chunk, noise, sums)
     dt = protocol.trial.dt
     res = []
     for b in range(B):

@@ -214,35 +214,39 @@ def participant_chunk_kernel(k, L, who, state, F_ol, hist, base):
                                                                   who.noise_ratio, who.lag_a, who.k_co)
     n_c = drive_c.shape[1]
     M = factor
-    ph = np.empty(3)
-    vv = np.empty(3)
+    # the interpolation weight of offset r in a coarse interval, (f - i0 M) / M with r = f - i0 M, once per r;
+    # the coarse index i0 = f // M and r are counted along the chunk instead of divided out at every step
+    frac = np.empty(M)
+    for r in range(M):
+        frac[r] = r / M
     for b in range(K_h.shape[0]):
         a = lag_a[b]
+        d = D[b]
+        f = max(k - d, 0)
+        i0 = f // M
+        r = f - i0 * M  # f = max(kk - D, 0) = i0 M + r
+        g0 = k // M
+        rg = k - g0 * M  # kk = g0 M + rg
         for l in range(L):
             kk = k + l
-            idx = kk - D[b]
+            idx = kk - d
             if idx < 0:
-                for i in range(3):
-                    ph[i] = x0[b, i]
-                    vv[i] = 0.0
+                p0, p1, p2 = x0[b, 0], x0[b, 1], x0[b, 2]
+                v0 = v1 = v2 = 0.0
             else:
-                for i in range(3):
-                    vv[i] = state[idx - base, b, 3 + i]
-                    ph[i] = state[idx - base, b, i] + pred[b] * vv[i]
-            f = idx if idx > 0 else 0
-            i0 = f // M
-            fr = (f - i0 * M) / M
+                row = idx - base
+                v0, v1, v2 = float(state[row, b, 3]), float(state[row, b, 4]), float(state[row, b, 5])
+                p0 = state[row, b, 0] + pred[b] * v0
+                p1 = state[row, b, 1] + pred[b] * v1
+                p2 = state[row, b, 2] + pred[b] * v2
+            fr = frac[r]
             i1 = i0 + 1 if i0 + 1 < n_c else n_c - 1
-            g0 = kk // M
-            fr_g = (kk - g0 * M) / M
+            fr_g = frac[rg]
             g1 = g0 + 1 if g0 + 1 < n_c else n_c - 1
             e = env[b, kk]
             for i in range(3):
-                acc = 0.0
-                for j in range(3):
-                    acc += K_h[b, i, j] * ph[j]
-                for j in range(3):
-                    acc += K_h[b, i, 3 + j] * vv[j]
+                acc = ((((((0.0 + K_h[b, i, 0] * p0) + K_h[b, i, 1] * p1) + K_h[b, i, 2] * p2) + K_h[b, i, 3] * v0)
+                        + K_h[b, i, 4] * v1) + K_h[b, i, 5] * v2)
                 c = drive_c[b, i0, i] * (1.0 - fr) + drive_c[b, i1, i] * fr - acc
                 c *= 1.0 + noise_ratio[b] * xi_c[b, g0, i]
                 F_vol[b, i] = a * F_vol[b, i] + (1.0 - a) * c
@@ -252,3 +256,12 @@ def participant_chunk_kernel(k, L, who, state, F_ol, hist, base):
                     ol += e * k_co[b] * aim
                 F_ol[l, b, i] = ol
                 hist[kk - base, b, i] = ol
+            if idx >= 0:  # the next step's f = idx + 1
+                r += 1
+                if r == M:
+                    r = 0
+                    i0 += 1
+            rg += 1
+            if rg == M:
+                rg = 0
+                g0 += 1

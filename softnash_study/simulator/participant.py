@@ -34,15 +34,17 @@ a random direction for ``deviation_duration_s``, with raised-cosine ramps.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
+from numba import njit
 
 from softnash_study.config.protocol import Population, Protocol, as_vector3
-from softnash_study.config.targets import TargetPath, first_order_lowpass, upsample_factor
+from softnash_study.config.targets import TargetPath, first_order_lowpass, standard_normal_kernel, upsample_factor
 from softnash_study.control.dynamics import stylus_model
-from softnash_study.control.game import human_best_response
+from softnash_study.control.doubling import human_best_response_doubling
 from softnash_study.control.modes import ModeGains, human_weights
 
 #: baseline intrinsic hand stiffness scaled by (stiffening - 1) during deviations, N/m
@@ -117,17 +119,35 @@ def draw_deviations(*, rng: np.random.Generator, duration_s: float, rate_per_min
 
 
 def _ramps(dev: Deviation, tt: np.ndarray, derivative: bool = True) -> tuple[np.ndarray, Optional[np.ndarray]]:
-    """The envelope of ``dev`` at the times ``tt`` inside it (raised-cosine ramps) and its derivative."""
+    """The envelope of ``dev`` at the times ``tt`` inside it (raised-cosine ramps) and its derivative
+    (:func:`ramps_kernel`)."""
     ramp = min(DEVIATION_RAMP_S, dev.duration_s / 2)
-    t0, t1 = dev.onset_s, dev.onset_s + dev.duration_s
-    up = np.clip((tt - t0) / ramp, 0, 1)
-    down = np.clip((t1 - tt) / ramp, 0, 1)
-    e = np.minimum(0.5 * (1 - np.cos(np.pi * up)), 0.5 * (1 - np.cos(np.pi * down)))
-    if not derivative:
-        return e, None
-    de = np.where(up < 1, 0.5 * np.pi / ramp * np.sin(np.pi * up), 0.0) - np.where(
-        down < 1, 0.5 * np.pi / ramp * np.sin(np.pi * down), 0.0)
+    tt = np.ascontiguousarray(tt, dtype=float)
+    e = np.empty_like(tt)
+    de = np.empty_like(tt) if derivative else None
+    ramps_kernel(dev.onset_s, dev.onset_s + dev.duration_s, ramp, tt, e, de)
     return e, de
+
+
+@njit(cache=True, nogil=True)
+def ramps_kernel(t0, t1, ramp, tt, e, de):
+    """Raised-cosine ramps up over ``[t0, t0 + ramp]`` and down over ``[t1 - ramp, t1]``, at the times ``tt``::
+
+        up = clip((t - t0) / ramp, 0, 1),  down = clip((t1 - t) / ramp, 0, 1)
+        e  = min((1 - cos(pi up)) / 2, (1 - cos(pi down)) / 2)
+        e' = [up < 1] pi / (2 ramp) sin(pi up) - [down < 1] pi / (2 ramp) sin(pi down)
+
+    into ``e`` (and ``de`` unless None), in numpy's order of operations (``math.cos`` and ``math.sin`` are
+    numpy's here, value for value: tests/simulator/test_setup_kernels.py)."""
+    rate = 0.5 * np.pi / ramp
+    for k in range(tt.shape[0]):
+        up = min(max((tt[k] - t0) / ramp, 0.0), 1.0)
+        down = min(max((t1 - tt[k]) / ramp, 0.0), 1.0)
+        e[k] = min(0.5 * (1.0 - math.cos(np.pi * up)), 0.5 * (1.0 - math.cos(np.pi * down)))
+        if de is not None:
+            a = rate * math.sin(np.pi * up) if up < 1.0 else 0.0
+            b = rate * math.sin(np.pi * down) if down < 1.0 else 0.0
+            de[k] = a - b
 
 
 def _deviation_window(dev: Deviation, t: np.ndarray) -> tuple[slice, np.ndarray, np.ndarray]:
@@ -214,11 +234,11 @@ def true_plant(protocol: Protocol, params: ParticipantParams) -> tuple[np.ndarra
 
 def human_gains(protocol: Protocol, params: ParticipantParams, mode: ModeGains, *, plant: tuple | None = None) -> np.ndarray:
     """``K_h``: the human's LQR best response (cost l_h, R_h scaled by effort_scale) to the fixture ``K_eff``,
-    on the hand + stylus plant (``plant``: :func:`true_plant`, computed if not given)."""
+    on the hand + stylus plant (``plant``: :func:`true_plant`, computed if not given).  Its DARE is solved by
+    doubling (:mod:`softnash_study.control.doubling`, residual-checked): a power analysis solves thousands."""
     A, B, _ = plant if plant is not None else true_plant(protocol, params)
     Q_h, R_h = human_weights(protocol.controller, params.effort_scale)
-    K_h, _ = human_best_response(np.asarray(mode.K_eff), A=A, B=B, Q_h=Q_h, R_h=R_h)
-    return K_h
+    return human_best_response_doubling(np.asarray(mode.K_eff), A=A, B=B, Q_h=Q_h, R_h=R_h)
 
 
 def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mode: ModeGains, target: TargetPath,
@@ -236,8 +256,7 @@ def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mod
                            duration_range=pop.deviation_duration_s, amplitude_range=pop.deviation_amplitude_m)
     A, B, b_tot = plant if plant is not None else true_plant(protocol, params)
     if K_h is None:
-        Q_h, R_h = human_weights(protocol.controller, params.effort_scale)
-        K_h, _ = human_best_response(np.asarray(mode.K_eff), A=A, B=B, Q_h=Q_h, R_h=R_h)
+        K_h = human_gains(protocol, params, mode, plant=(A, B, b_tot))
     D = max(1, int(round(params.delay_s / dt)))
     pred = params.anticipation * params.delay_s
     # The slow open-loop signals are computed at the coarse rate and upsampled (linear
@@ -245,32 +264,47 @@ def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mod
     M = upsample_factor(dt)
     hc = M * dt
     n_c = -(-n // M) + 1
-    idx_c = np.minimum(np.arange(n_c) * M, n - 1)
+    idx_c = np.minimum(np.arange(n_c) * M, n - 1)  # the coarse samples' servo steps
     d_c, dd_c, _ = deviation_signals(devs, idx_c * dt)  # the offset is needed at the coarse samples only
     env = deviation_envelope(devs, n, dt)
-    gd_c = target.velocity[idx_c] + dd_c
+    gd_c = _coarse_rows(target.velocity, M) + dd_c
     # bandwidth-limited estimate of the aim velocity
     af = np.exp(-2 * np.pi * params.anticipation_bandwidth_hz * hc)
     gd_f = _lowpass(gd_c, af)
-    g_hat = target.position[idx_c] + d_c + pred * gd_f
+    g_hat = _coarse_rows(target.position, M) + d_c + pred * gd_f
     # the drive from the (delayed) view of the aim: K_h [g_hat; g'_f] + b_tot g'_f + sat(K_fp d).
     # K_fp d is the fixture force the operator expects at the offset aim; the operator has felt the
     # fixture's force limit, so the expected force saturates at safety.max_force_N
     K_fp = np.asarray(mode.K_eff)[:, :3]
     comp = _rows_times(d_c, K_fp)
-    cn = np.sqrt(np.add.reduce(comp * comp, axis=1, keepdims=True))  # the row norms (numpy's norm, without its copies)
-    comp *= np.minimum(1.0, protocol.safety.max_force_N / np.maximum(cn, 1e-12))
+    cn = np.sqrt((comp[:, 0] * comp[:, 0] + comp[:, 1] * comp[:, 1]) + comp[:, 2] * comp[:, 2])  # the row norms
+    comp *= np.minimum(1.0, protocol.safety.max_force_N / np.maximum(cn, 1e-12))[:, None]
     drive_c = _rows_times(g_hat, K_h[:, :3]) + _rows_times(gd_f, K_h[:, 3:]) + gd_f * b_tot + comp
     # remnant: white noise low-passed at 1 Hz, scaled to remnant_N
-    rem = _lowpass(rng.standard_normal((n_c, 3)), np.exp(-2 * np.pi * 1.0 * hc))
+    rem = _lowpass(_normals(rng, n_c), np.exp(-2 * np.pi * 1.0 * hc))
     rem *= params.remnant_N / max(rem.std(), 1e-12)
+    drive_c += rem
+    xi_c = _normals(rng, n_c)  # after the remnant's: the order of the trial's stream
     s1 = params.stiffening - 1.0
     return OperatorTrial(A=A, B=B, K_h=K_h, delay_steps=D, prediction_s=pred,
                          lag_a=float(np.exp(-dt / max(params.neuromuscular_lag_s, 1e-6))),
-                         motor_noise=params.motor_noise_ratio, factor=M, drive_c=drive_c + rem,
-                         xi_c=rng.standard_normal((n_c, 3)), offset_c=d_c, env=env,
+                         motor_noise=params.motor_noise_ratio, factor=M, drive_c=drive_c,
+                         xi_c=xi_c, offset_c=d_c, env=env,
                          k_co=s1 * INTRINSIC_STIFFNESS_N_PER_M, b_co=s1 * params.arm_damping_Ns_per_m,
                          deviations=devs, sensor_seed=int(rng.integers(0, 2**31 - 1)))
+
+
+def _coarse_rows(x: np.ndarray, M: int) -> np.ndarray:
+    """``x[min(i M, n - 1)]`` for ``i = 0 .. ceil(n / M)``: every ``M``-th row and the last (a strided copy; the same
+    rows as indexing with the coarse samples' steps)."""
+    return np.concatenate((x[::M], x[-1:]))
+
+
+def _normals(rng: np.random.Generator, n: int) -> np.ndarray:
+    """``rng.standard_normal((n, 3))``: the same draws, compiled (:func:`~softnash_study.config.targets.standard_normal_kernel`)."""
+    out = np.empty((n, 3))
+    standard_normal_kernel(rng, out)
+    return out
 
 
 def _rows_times(x: np.ndarray, M: np.ndarray) -> np.ndarray:

@@ -109,9 +109,9 @@ def test_workers_load_the_compiled_kernels_from_the_numba_cache(scheduler):
     client = distributed.Client(scheduler, timeout="30s")
     try:
         def stats():
-            from softnash_study.simulator.fastpath import metrics_kernel
+            from softnash_study.simulator.lanes import lanes_kernel
 
-            s = metrics_kernel.stats
+            s = lanes_kernel.stats
             return {"hits": sum(s.cache_hits.values()), "misses": sum(s.cache_misses.values())}
 
         info = client.run(stats)
