@@ -252,8 +252,7 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs, *, slots: in
     gens = tuple(np.random.default_rng(op.sensor_seed) for op in ops)
     gens += (gens[0],) * max(0, (LANES if on_lanes else slots) - len(gens))
     if on_lanes:
-        lanes_kernel(n, gens, noise_scale, arrays, servo.chunk, world.kernel_arrays(), world.participant_arrays(),
-                     world.chunk, sums)
+        lanes_kernel(n, gens, noise_scale, arrays, world.kernel_arrays(), world.participant_arrays(), world.chunk, sums)
     else:
         metrics_kernel(n, gens, noise_scale, arrays, servo.chunk, world.kernel_arrays(), world.participant_arrays(),
                        world.chunk, noise, sums)

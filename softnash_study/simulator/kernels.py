@@ -220,7 +220,13 @@ def participant_chunk_kernel(k, L, who, state, F_ol, hist, base):
     for r in range(M):
         frac[r] = r / M
     for b in range(K_h.shape[0]):
-        a = lag_a[b]
+        # this trial's constants and the lag's state in locals for the chunk (loads the compiler could not
+        # hoist past the stores to F_ol and hist)
+        a, pr, sig, kc = lag_a[b], pred[b], noise_ratio[b], k_co[b]
+        k00, k01, k02, k03, k04, k05 = K_h[b, 0, 0], K_h[b, 0, 1], K_h[b, 0, 2], K_h[b, 0, 3], K_h[b, 0, 4], K_h[b, 0, 5]
+        k10, k11, k12, k13, k14, k15 = K_h[b, 1, 0], K_h[b, 1, 1], K_h[b, 1, 2], K_h[b, 1, 3], K_h[b, 1, 4], K_h[b, 1, 5]
+        k20, k21, k22, k23, k24, k25 = K_h[b, 2, 0], K_h[b, 2, 1], K_h[b, 2, 2], K_h[b, 2, 3], K_h[b, 2, 4], K_h[b, 2, 5]
+        fv0, fv1, fv2 = F_vol[b, 0], F_vol[b, 1], F_vol[b, 2]
         d = D[b]
         f = max(k - d, 0)
         i0 = f // M
@@ -236,26 +242,28 @@ def participant_chunk_kernel(k, L, who, state, F_ol, hist, base):
             else:
                 row = idx - base
                 v0, v1, v2 = float(state[row, b, 3]), float(state[row, b, 4]), float(state[row, b, 5])
-                p0 = state[row, b, 0] + pred[b] * v0
-                p1 = state[row, b, 1] + pred[b] * v1
-                p2 = state[row, b, 2] + pred[b] * v2
+                p0 = state[row, b, 0] + pr * v0
+                p1 = state[row, b, 1] + pr * v1
+                p2 = state[row, b, 2] + pr * v2
             fr = frac[r]
             i1 = i0 + 1 if i0 + 1 < n_c else n_c - 1
-            fr_g = frac[rg]
-            g1 = g0 + 1 if g0 + 1 < n_c else n_c - 1
+            # per axis: c = (drive - K_h [p_hat; p']) (1 + sigma xi), F_vol = a F_vol + (1 - a) c
+            fv0 = _lag(a, fv0, _drive(drive_c, b, i0, i1, 0, fr, _dot6(k00, k01, k02, k03, k04, k05, p0, p1, p2, v0, v1, v2),
+                                      sig, xi_c[b, g0, 0]))
+            fv1 = _lag(a, fv1, _drive(drive_c, b, i0, i1, 1, fr, _dot6(k10, k11, k12, k13, k14, k15, p0, p1, p2, v0, v1, v2),
+                                      sig, xi_c[b, g0, 1]))
+            fv2 = _lag(a, fv2, _drive(drive_c, b, i0, i1, 2, fr, _dot6(k20, k21, k22, k23, k24, k25, p0, p1, p2, v0, v1, v2),
+                                      sig, xi_c[b, g0, 2]))
+            ol0, ol1, ol2 = fv0, fv1, fv2
             e = env[b, kk]
-            for i in range(3):
-                acc = ((((((0.0 + K_h[b, i, 0] * p0) + K_h[b, i, 1] * p1) + K_h[b, i, 2] * p2) + K_h[b, i, 3] * v0)
-                        + K_h[b, i, 4] * v1) + K_h[b, i, 5] * v2)
-                c = drive_c[b, i0, i] * (1.0 - fr) + drive_c[b, i1, i] * fr - acc
-                c *= 1.0 + noise_ratio[b] * xi_c[b, g0, i]
-                F_vol[b, i] = a * F_vol[b, i] + (1.0 - a) * c
-                ol = F_vol[b, i]
-                if e != 0.0:
-                    aim = target[b, kk, i] + offset_c[b, g0, i] * (1.0 - fr_g) + offset_c[b, g1, i] * fr_g
-                    ol += e * k_co[b] * aim
-                F_ol[l, b, i] = ol
-                hist[kk - base, b, i] = ol
+            if e != 0.0:  # + e k_co (q + d): the co-contraction's pull to the aim
+                fr_g = frac[rg]
+                g1 = g0 + 1 if g0 + 1 < n_c else n_c - 1
+                ol0 += e * kc * (target[b, kk, 0] + offset_c[b, g0, 0] * (1.0 - fr_g) + offset_c[b, g1, 0] * fr_g)
+                ol1 += e * kc * (target[b, kk, 1] + offset_c[b, g0, 1] * (1.0 - fr_g) + offset_c[b, g1, 1] * fr_g)
+                ol2 += e * kc * (target[b, kk, 2] + offset_c[b, g0, 2] * (1.0 - fr_g) + offset_c[b, g1, 2] * fr_g)
+            F_ol[l, b, 0], F_ol[l, b, 1], F_ol[l, b, 2] = ol0, ol1, ol2
+            hist[kk - base, b, 0], hist[kk - base, b, 1], hist[kk - base, b, 2] = ol0, ol1, ol2
             if idx >= 0:  # the next step's f = idx + 1
                 r += 1
                 if r == M:
@@ -265,3 +273,24 @@ def participant_chunk_kernel(k, L, who, state, F_ol, hist, base):
             if rg == M:
                 rg = 0
                 g0 += 1
+        F_vol[b, 0], F_vol[b, 1], F_vol[b, 2] = fv0, fv1, fv2
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _dot6(k0, k1, k2, k3, k4, k5, p0, p1, p2, v0, v1, v2):
+    """``K_h[i] [p_hat; p']`` summed from 0.0 in the order of the columns."""
+    return ((((((0.0 + k0 * p0) + k1 * p1) + k2 * p2) + k3 * v0) + k4 * v1) + k5 * v2)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _drive(drive_c, b, i0, i1, i, fr, acc, sig, xi):
+    """``(drive(t - D) - K_h [p_hat; p']) (1 + sigma xi)``, ``drive`` interpolated linearly between coarse samples."""
+    c = drive_c[b, i0, i] * (1.0 - fr) + drive_c[b, i1, i] * fr - acc
+    c *= 1.0 + sig * xi
+    return c
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _lag(a, F_vol, c):
+    """The neuromuscular lag ``F_vol <- a F_vol + (1 - a) c``."""
+    return a * F_vol + (1.0 - a) * c

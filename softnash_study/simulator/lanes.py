@@ -31,7 +31,6 @@ import math
 import numpy as np
 from numba import njit
 
-from softnash_study.servo.kernel import target_term_kernel
 from softnash_study.simulator.kernels import participant_chunk_kernel
 
 #: trials per vector batch (a compile-time constant: the compiler knows every row's offset)
@@ -42,7 +41,7 @@ X0 = 0  # [x; u]: the true state (6) and the force on the stylus (3)
 M0 = 9  # the measurement [p_m; v_m] (6)
 F0 = 15  # the force sent (3)
 Q0 = 18  # the target position q[k] (3)
-C0 = 21  # the servo's target term c[k] (3)
+QD0 = 21  # the target velocity q'[k] (3)
 FOL0 = 24  # the participant's open-loop force (3)
 E_ROW = 27  # the deviation envelope e[k]
 LIVE = 28  # 1.0 until the trial's first fault
@@ -52,19 +51,21 @@ GS0 = 40  # G_s, row-major (3 x 6)
 AB0 = 58  # [A | B], row-major (6 x 9)
 KCO0 = 112  # K_co, row-major (3 x 6)
 RING = 130  # the velocity estimator's positions W steps back (3)
-ROWS = 133
+GE0 = 133  # G_e, row-major (3 x 6): the target term c = G_e [q; q']
+ROWS = 151
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def lanes_kernel(n, gens, noise_scale, servo, c_len, plant, who, L, out):
+def lanes_kernel(n, gens, noise_scale, servo, plant, who, L, out):
     """:func:`~softnash_study.simulator.fastpath.metrics_kernel` for ``B <= LANES`` trials with the servo's passivity
-    off: ``out`` (B, 5) gets ``S_e, S_c, S_a, N_used, N_kept`` per trial; the same arguments but its noise row."""
-    state, F_ol, c, target = plant.state, plant.F_ol, servo.c, servo.q
+    off: ``out`` (B, 5) gets ``S_e, S_c, S_a, N_used, N_kept`` per trial; the same arguments but its noise row and
+    the target term's chunk (computed here, step by step, as ``target_term_kernel`` does)."""
+    state, F_ol, target, target_velocity = plant.state, plant.F_ol, servo.q, servo.qd
     B = plant.xu.shape[0]
     W = plant.ring.shape[1]
     R = state.shape[0]
     S = np.zeros(ROWS * LANES)
-    _load(S, servo.G_s, plant.AB, plant.K_co, plant.xu, B)
+    _load(S, servo.G_s, servo.G_e, plant.AB, plant.K_co, plant.xu, B)
     ring = np.zeros(W * 3 * LANES)  # slot j, axis i: ring[(3 j + i) LANES + lane]
     noise = np.zeros(L * 6 * LANES)  # the chunk's noise, step l, entry i: noise[(6 l + i) LANES + lane]
     d_max = 0
@@ -72,7 +73,6 @@ def lanes_kernel(n, gens, noise_scale, servo, c_len, plant, who, L, out):
         d_max = max(d_max, who.D[b])
     base = 0
     w_start = -L
-    c_start = -c_len
     inv_q = 1.0 / plant.q if plant.q > 0 else 0.0
     for k in range(n):
         if k - w_start >= L:
@@ -92,15 +92,12 @@ def lanes_kernel(n, gens, noise_scale, servo, c_len, plant, who, L, out):
                     for l in range(n_l):
                         for i in range(6):
                             noise[(6 * l + i) * LANES + b] = g.standard_normal() * noise_scale[i]
-        if k - c_start >= c_len:
-            target_term_kernel(servo.G_e, target, servo.qd, k, min(c_len, n - k), c)
-            c_start = k
         l = k - w_start
         for lane in range(LANES):  # this step's inputs (a padding lane repeats the last trial's)
             b = min(lane, B - 1)
             for i in range(3):
                 S[(Q0 + i) * LANES + lane] = target[b, k, i]
-                S[(C0 + i) * LANES + lane] = c[k - c_start, b, i]
+                S[(QD0 + i) * LANES + lane] = target_velocity[b, k, i]
                 S[(FOL0 + i) * LANES + lane] = F_ol[l, b, i]
             S[E_ROW * LANES + lane] = who.env[b, k]
         for j in range(6 * LANES):
@@ -127,7 +124,7 @@ def lanes_kernel(n, gens, noise_scale, servo, c_len, plant, who, L, out):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _load(S, G_s, AB, K_co, xu, B):
+def _load(S, G_s, G_e, AB, K_co, xu, B):
     """The trials' gains, plant and start state into their lanes (a padding lane: the last trial's); all live."""
     for lane in range(LANES):
         b = min(lane, B - 1)
@@ -136,6 +133,7 @@ def _load(S, G_s, AB, K_co, xu, B):
         for i in range(3):
             for j in range(6):
                 S[(GS0 + 6 * i + j) * LANES + lane] = G_s[b, i, j]
+                S[(GE0 + 6 * i + j) * LANES + lane] = G_e[b, i, j]
                 S[(KCO0 + 6 * i + j) * LANES + lane] = K_co[b, i, j]
         for i in range(6):
             for j in range(9):
@@ -190,10 +188,12 @@ def step_lanes(S, noisy, q, inv_q, WT, fade_k, max_force, max_f2, max_v2):
         S[(M0 + 3) * LANES + lane] = v0
         S[(M0 + 4) * LANES + lane] = v1
         S[(M0 + 5) * LANES + lane] = v2
-        # servo (servo_kernel, passivity off)
-        f0 = _row6(S, GS0, lane, p0, p1, p2, v0, v1, v2) - S[C0 * LANES + lane]
-        f1 = _row6(S, GS0 + 6, lane, p0, p1, p2, v0, v1, v2) - S[(C0 + 1) * LANES + lane]
-        f2 = _row6(S, GS0 + 12, lane, p0, p1, p2, v0, v1, v2) - S[(C0 + 2) * LANES + lane]
+        # servo (servo_kernel, passivity off), with its target term c = G_e [q; q'] (target_term_kernel)
+        q0, q1, q2 = S[Q0 * LANES + lane], S[(Q0 + 1) * LANES + lane], S[(Q0 + 2) * LANES + lane]
+        qd0, qd1, qd2 = S[QD0 * LANES + lane], S[(QD0 + 1) * LANES + lane], S[(QD0 + 2) * LANES + lane]
+        f0 = _row6(S, GS0, lane, p0, p1, p2, v0, v1, v2) - _row6(S, GE0, lane, q0, q1, q2, qd0, qd1, qd2)
+        f1 = _row6(S, GS0 + 6, lane, p0, p1, p2, v0, v1, v2) - _row6(S, GE0 + 6, lane, q0, q1, q2, qd0, qd1, qd2)
+        f2 = _row6(S, GS0 + 12, lane, p0, p1, p2, v0, v1, v2) - _row6(S, GE0 + 12, lane, q0, q1, q2, qd0, qd1, qd2)
         n2 = ((0.0 + f0 * f0) + f1 * f1) + f2 * f2
         vv = v0 * v0 + v1 * v1 + v2 * v2
         fault = not (math.isfinite(n2) and math.isfinite(vv)) or vv > max_v2
@@ -204,9 +204,9 @@ def step_lanes(S, noisy, q, inv_q, WT, fade_k, max_force, max_f2, max_v2):
         # sums (fastpath.metrics_kernel); adding 0.0 to these non-negative sums changes nothing
         ok = (math.isfinite(p0) and math.isfinite(v0) and math.isfinite(p1) and math.isfinite(v1)
               and math.isfinite(p2) and math.isfinite(v2))
-        d0 = p0 - S[Q0 * LANES + lane]
-        d1 = p1 - S[(Q0 + 1) * LANES + lane]
-        d2 = p2 - S[(Q0 + 2) * LANES + lane]
+        d0 = p0 - q0
+        d1 = p1 - q1
+        d2 = p2 - q2
         e2 = ((0.0 + d0 * d0) + d1 * d1) + d2 * d2
         fv = ((0.0 + F_0 * v0) + F_1 * v1) + F_2 * v2
         ff = ((0.0 + F_0 * F_0) + F_1 * F_1) + F_2 * F_2
