@@ -25,8 +25,9 @@ class MissingDaskExtra(SoftNashError, ImportError):
 
 
 def worker_info() -> dict:
-    """What a worker runs (checked before any task is sent): the package version and BLAS threads."""
-    return {"version": __version__, "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
+    """What a worker runs (checked before any task is sent): the package version, BLAS threads and malloc trimming."""
+    return {"version": __version__, "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+            "malloc_trim_threshold": os.environ.get("MALLOC_TRIM_THRESHOLD_")}
 
 
 def dask_client(scheduler: Optional[str], workers: int, *, command: str):
@@ -41,13 +42,31 @@ def dask_client(scheduler: Optional[str], workers: int, *, command: str):
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
+    import dask
+
     n = workers or os.cpu_count() or 1
-    with warnings.catch_warnings(), _ctrl_c_for_the_driver_only():
+    with warnings.catch_warnings(), _ctrl_c_for_the_driver_only(), dask.config.set(
+            {"distributed.nanny.pre-spawn-environ": worker_environ()}):
         # its status HTTP server moves to a free port when 8787 is taken: fine
         warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=logging.CRITICAL)  # task errors reach us through the futures
     return Client(cluster), cluster
+
+
+def worker_environ() -> dict:
+    """The environment dask gives its worker processes (single-threaded BLAS), without ``MALLOC_TRIM_THRESHOLD_``.
+
+    dask sets it to 64 KiB so that a long-lived worker hands freed memory back to the system at once.  A
+    simulated study allocates and frees some hundred MB of short-lived arrays; with that setting each of
+    them is page-faulted in again (33 thousand page faults a study become 136 thousand) and a study takes
+    about 25 % longer (benchmarks/bench_power.py).  These workers live for one analysis, so glibc's own
+    adaptive thresholds are kept."""
+    import dask
+
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return env
 
 
 @contextmanager
