@@ -91,6 +91,20 @@ def hermite_upsample(y: np.ndarray, dy: np.ndarray, factor: int, h: float, n: in
     return out_y, out_dy
 
 
+class CoarseTarget(NamedTuple):
+    """A trial's target path before upsampling: the coarse samples and what turns them into the servo-rate path
+    (:func:`upsample_target`; :func:`target_rows_kernel` computes any rows of it, value for value)."""
+
+    q_c: np.ndarray  # (N_c, 3) position at the coarse samples, m
+    dq_c: np.ndarray  # (N_c, 3) its derivative, m/s
+    factor: int  # servo samples per coarse sample
+    h: float  # coarse period, s
+    n: int  # servo samples of the trial
+    centre: np.ndarray  # (3,) the box centre, m
+    blend_s: np.ndarray  # (m,) the raised-cosine ramp s(t) of the start blend at the first m servo samples
+    blend_ds: np.ndarray  # (m,) s'(t)
+
+
 def generate_target(*, target: Target, workspace: Workspace, n_samples: int, dt: float, seed: int,
                     out: Optional[tuple[np.ndarray, np.ndarray]] = None) -> TargetPath:
     """The target path of one trial: ``n_samples`` samples at period ``dt`` from ``seed``.
@@ -101,6 +115,12 @@ def generate_target(*, target: Target, workspace: Workspace, n_samples: int, dt:
     ``(n_samples, 3)`` float64 arrays to write the position and velocity into (a caller that
     reuses its buffers; the same values as without).
     """
+    return upsample_target(coarse_target(target=target, workspace=workspace, n_samples=n_samples, dt=dt, seed=seed),
+                           out=out)
+
+
+def coarse_target(*, target: Target, workspace: Workspace, n_samples: int, dt: float, seed: int) -> CoarseTarget:
+    """Steps 1-4 of the module docstring at the coarse rate, and the start blend's ramp (step 5)."""
     rng = np.random.default_rng(seed)
     factor = upsample_factor(dt)
     hc = dt * factor
@@ -126,16 +146,53 @@ def generate_target(*, target: Target, workspace: Workspace, n_samples: int, dt:
     th = np.tanh(ratio)
     q_c, dq_c = np.empty_like(y), np.empty_like(y)
     saturate_kernel(th, dy, scale, centre, half, q_c, dq_c)  # q_c = centre + half th, dq_c = (1 - th^2) dy scale
-    q, dq = hermite_upsample(q_c, dq_c, factor, hc, n_samples, out=out)
     # start at the centre: blend in over start_at_center_s (only the first samples change)
     m = min(n_samples, int(np.ceil(target.start_at_center_s / dt)) + 1)
     if m > 0 and target.start_at_center_s > 0:
-        t = np.arange(m) * dt
-        s_, ds_ = raised_cosine_ramp(t, target.start_at_center_s)
-        off = q[:m] - centre
+        s_, ds_ = raised_cosine_ramp(np.arange(m) * dt, target.start_at_center_s)
+    else:
+        s_, ds_ = np.zeros(0), np.zeros(0)
+    return CoarseTarget(q_c=q_c, dq_c=dq_c, factor=factor, h=hc, n=int(n_samples), centre=centre,
+                        blend_s=np.ascontiguousarray(s_, dtype=float), blend_ds=np.ascontiguousarray(ds_, dtype=float))
+
+
+def upsample_target(ct: CoarseTarget, out: Optional[tuple[np.ndarray, np.ndarray]] = None) -> TargetPath:
+    """The servo-rate path of ``ct``: Hermite upsampling, then the start blend
+    ``q = c + s (q_raw - c)``, ``q' = s' (q_raw - c) + s q_raw'`` over the first samples."""
+    q, dq = hermite_upsample(ct.q_c, ct.dq_c, ct.factor, ct.h, ct.n, out=out)
+    m = ct.blend_s.shape[0]
+    if m:
+        s_, ds_ = ct.blend_s, ct.blend_ds
+        off = q[:m] - ct.centre
         dq[:m] = ds_[:, None] * off + s_[:, None] * dq[:m]
-        q[:m] = centre + s_[:, None] * off
+        q[:m] = ct.centre + s_[:, None] * off
     return TargetPath(position=q, velocity=dq)
+
+
+@njit(cache=True, nogil=True)
+def target_rows_kernel(q_c, dq_c, factor, h, centre, blend_s, blend_ds, steps, out_q, out_qd):
+    """Rows ``steps`` of :func:`upsample_target`'s path into ``out_q``, ``out_qd`` (row ``j`` = step ``steps[j]``),
+    without the rest: the same formula and order (:func:`hermite_kernel`, then the start blend)."""
+    w = hermite_weights(factor, h)
+    m = blend_s.shape[0]
+    for j in range(steps.shape[0]):
+        k = steps[j]
+        i = k // factor
+        r = k - i * factor
+        for a in range(3):
+            y0, d0 = q_c[i, a], dq_c[i, a]
+            if factor == 1:  # hermite_upsample copies the samples
+                q, dq = y0, d0
+            else:
+                y1, d1 = q_c[i + 1, a], dq_c[i + 1, a]
+                q = w[r, 0] * y0 + w[r, 1] * d0 + w[r, 2] * y1 + w[r, 3] * d1
+                dq = w[r, 4] * y0 + w[r, 5] * d0 + w[r, 6] * y1 + w[r, 7] * d1
+            if k < m:
+                off = q - centre[a]
+                dq = blend_ds[k] * off + blend_s[k] * dq
+                q = centre[a] + blend_s[k] * off
+            out_q[j, a] = q
+            out_qd[j, a] = dq
 
 
 def first_order_lowpass(x: np.ndarray, a: float, z0: Optional[np.ndarray] = None) -> np.ndarray:
@@ -165,12 +222,8 @@ def lowpass_kernel(x, a, z0, out):
 
 
 @njit(cache=True, nogil=True)
-def hermite_kernel(y, dy, factor, h, n, out_y, out_dy):
-    """Cubic Hermite upsampling (see hermite_upsample) into ``out_y``, ``out_dy`` (n, 3).
-
-    The basis weights depend only on the offset ``r = k mod factor`` (``s = r / factor``), so
-    they are computed once per offset; each coarse interval's four values are read once.
-    """
+def hermite_weights(factor, h):
+    """The basis weights of offset ``r`` (``s = r / factor``): ``[h00, h h10, h01, h h11]`` and their derivatives."""
     w = np.empty((factor, 8))
     for r in range(factor):
         s = r / factor
@@ -184,6 +237,17 @@ def hermite_kernel(y, dy, factor, h, n, out_y, out_dy):
         w[r, 5] = 3 * s2 - 4 * s + 1
         w[r, 6] = (-6 * s2 + 6 * s) / h
         w[r, 7] = 3 * s2 - 2 * s
+    return w
+
+
+@njit(cache=True, nogil=True)
+def hermite_kernel(y, dy, factor, h, n, out_y, out_dy):
+    """Cubic Hermite upsampling (see hermite_upsample) into ``out_y``, ``out_dy`` (n, 3).
+
+    The basis weights depend only on the offset ``r = k mod factor`` (``s = r / factor``), so
+    they are computed once per offset; each coarse interval's four values are read once.
+    """
+    w = hermite_weights(factor, h)
     for i in range((n + factor - 1) // factor):  # fine samples k = i factor + r
         k0 = i * factor
         for j in range(y.shape[1]):

@@ -54,18 +54,23 @@ def dask_client(scheduler: Optional[str], workers: int, *, command: str):
     return Client(cluster), cluster
 
 
-def worker_environ() -> dict:
-    """The environment dask gives its worker processes (single-threaded BLAS), without ``MALLOC_TRIM_THRESHOLD_``.
+#: glibc malloc settings of the local workers: arrays up to 64 MiB come from the heap, and the heap is not handed
+#: back to the system before 256 MiB are free (man 3 mallopt, M_MMAP_THRESHOLD and M_TRIM_THRESHOLD)
+WORKER_MALLOC = {"MALLOC_MMAP_THRESHOLD_": str(64 << 20), "MALLOC_TRIM_THRESHOLD_": str(256 << 20)}
 
-    dask sets it to 64 KiB so that a long-lived worker hands freed memory back to the system at once.  A
-    simulated study allocates and frees some hundred MB of short-lived arrays; with that setting each of
-    them is page-faulted in again (33 thousand page faults a study become 136 thousand) and a study takes
-    about 25 % longer (benchmarks/bench_power.py).  These workers live for one analysis, so glibc's own
-    adaptive thresholds are kept."""
+
+def worker_environ() -> dict:
+    """The environment dask gives its worker processes (single-threaded BLAS), with :data:`WORKER_MALLOC`.
+
+    dask sets ``MALLOC_TRIM_THRESHOLD_`` to 64 KiB so that a long-lived worker hands freed memory back to the
+    system at once.  A simulated study allocates and frees a few hundred MB of short-lived arrays; with that
+    setting each is page-faulted in again (136 thousand page faults a study; 31 thousand with glibc's
+    defaults, 300 with these) and a study takes about 25 % longer.  These workers live for one analysis and
+    hold a few hundred MB, so they keep their memory for reuse instead."""
     import dask
 
     env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
-    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    env.update(WORKER_MALLOC)
     return env
 
 

@@ -34,15 +34,16 @@ from typing import Optional, Sequence
 import numpy as np
 from numba import njit
 
+from softnash_study.config.targets import coarse_target, target_rows_kernel, upsample_target
 from softnash_study.control.modes import StudyGains, compute_gains
 from softnash_study.errors import InputError
 from softnash_study.servo.kernel import servo_kernel, target_term_kernel
 from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
-from softnash_study.simulator.participant import draw_participant, human_gains, true_plant
+from softnash_study.simulator.participant import draw_participant, human_gains, prepare_operator_trial, true_plant
 from softnash_study.servo.passivity import MODES, passivity_mode
 from softnash_study.servo.step import ServoStep
-from softnash_study.simulator.batch import TrialSpec, trial_inputs
-from softnash_study.simulator.lanes import LANES, lanes_kernel
+from softnash_study.simulator.batch import TrialSpec
+from softnash_study.simulator.lanes import LANES, TargetWindow, lanes_kernel
 from softnash_study.simulator.world import SimWorld, chunk_length, sensor_window
 
 #: history rows beyond the participant's longest look-back and one chunk (a slide every ~this many steps)
@@ -97,7 +98,7 @@ def metrics_kernel(n, gens, noise_scale, servo, c_len, plant, who, L, noise, out
                         for i in range(6):
                             state[r, b, i] = state[keep - base + r, b, i]
                 base = keep
-            participant_chunk_kernel(k, n_l, who, state, F_ol, hist, base)
+            participant_chunk_kernel(k, n_l, who, state, F_ol, hist, base, 0)
             w_start = k
         if k - c_start >= c_len:
             target_term_kernel(servo.G_e, target, target_velocity, k, min(c_len, n - k), c)
@@ -219,8 +220,8 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs, *, slots: in
     sensor = protocol.device.sim
     noise_scale = np.array([sensor.position_noise_m] * 3 + [sensor.velocity_noise_m_s] * 3)
     B = len(specs)
-    Q, QD, noise, sums = _scratch(B, n).take(B)
-    ops, G, k_uh = [], [], []
+    on_lanes = lanes and B <= LANES
+    ops, G, k_uh, paths = [], [], [], []
     for b, s in enumerate(specs):
         try:
             mg = gains.mode(s.mode)
@@ -233,26 +234,38 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs, *, slots: in
         key = (s.participant_seed, s.mode)
         if key not in khs:
             khs[key] = human_gains(protocol, prm, mg, plant=plant)
-        _, op = trial_inputs(protocol, mg, prm, s.trial_seed, n, plant=plant, K_h=khs[key], out=(Q[b], QD[b]))
-        ops.append(op)
+        path = coarse_target(target=protocol.target, workspace=protocol.safety.workspace, n_samples=n,
+                             dt=protocol.trial.dt, seed=s.trial_seed)
+        ops.append(prepare_operator_trial(protocol=protocol, params=prm, mode=mg, target=path, trial_seed=s.trial_seed,
+                                          plant=plant, K_h=khs[key]))
+        paths.append(path)
         G.append(mg.G)
         k_uh.append(mg.k_uh)
     # the simulator's world and servo step for these trials: their parameters and state, with a sliding
     # window of history rows instead of the whole trial's
     rows = max(op.delay_steps for op in ops) + chunk + WINDOW_SLACK
+    if on_lanes:  # the target paths computed into a window beside the history's, a chunk at a time
+        window = _target_window(paths, rows)
+        Q = window.q
+        QD = np.broadcast_to(np.zeros(3), (B, n, 3))  # the servo step's (only its trial length is used here)
+        sums = np.zeros((B, 5))
+    else:  # the whole trials' paths
+        Q, QD, noise, sums = _scratch(B, n).take(B)
+        for b, path in enumerate(paths):
+            upsample_target(path, out=(Q[b], QD[b]))
     world = SimWorld(trials=ops, target=Q, sensor=sensor, n_samples=n, chunk=chunk,
                      window=sensor_window(protocol), dt=protocol.trial.dt, dtype=np.float64, history_rows=rows)
-    servo = ServoStep.for_protocol(protocol, G=np.array(G), k_uh=np.array(k_uh), target=Q, target_velocity=QD,
-                                   record_human_command=False)
+    servo = ServoStep.for_protocol(protocol, G=np.array(G), k_uh=np.array(k_uh), target=QD if on_lanes else Q,
+                                   target_velocity=QD, record_human_command=False)
     # The trials' generators go to the kernel as one tuple, whose length is part of the compiled signature:
     # padded (never drawn from) to LANES or the batch size, so a last, smaller batch (or another study size)
     # loads the same compiled kernel from numba's cache instead of compiling one more (seconds, in every worker).
     arrays = metrics_servo_arrays(servo)
-    on_lanes = lanes and arrays.pmode == MODES["off"] and B <= LANES
     gens = tuple(np.random.default_rng(op.sensor_seed) for op in ops)
     gens += (gens[0],) * max(0, (LANES if on_lanes else slots) - len(gens))
     if on_lanes:
-        lanes_kernel(n, gens, noise_scale, arrays, world.kernel_arrays(), world.participant_arrays(), world.chunk, sums)
+        lanes_kernel(n, gens, noise_scale, arrays, world.kernel_arrays(), world.participant_arrays(), world.chunk,
+                     window, sums)
     else:
         metrics_kernel(n, gens, noise_scale, arrays, servo.chunk, world.kernel_arrays(), world.participant_arrays(),
                        world.chunk, noise, sums)
@@ -266,3 +279,18 @@ def _run_batch(protocol, specs, gains, n, chunk, params_cache, khs, *, slots: in
                              conflict_J=conflict, assist_Ns=assist, nfi=conflict / assist if assist > 0 else math.nan,
                              complete=int(sums[b, 4]) == n, n_used=used))
     return res
+
+
+def _target_window(paths, rows: int) -> TargetWindow:
+    """The batch's coarse target paths stacked, and ``rows`` rows to compute them into; row 0 holds the first step
+    already (the stylus starts there)."""
+    p0 = paths[0]
+    B = len(paths)
+    window = TargetWindow(q_c=np.stack([p.q_c for p in paths]), dq_c=np.stack([p.dq_c for p in paths]), factor=p0.factor,
+                          h=p0.h, centre=p0.centre, blend_s=p0.blend_s, blend_ds=p0.blend_ds,
+                          q=np.zeros((B, rows, 3)), qd=np.zeros((B, rows, 3)))
+    first = np.zeros(1, dtype=np.int64)
+    for b in range(B):
+        target_rows_kernel(window.q_c[b], window.dq_c[b], window.factor, window.h, window.centre, window.blend_s,
+                           window.blend_ds, first, window.q[b, :1], window.qd[b, :1])
+    return window

@@ -193,7 +193,7 @@ def run_steps(k0, k1, c_start, w_start, servo, plant, rec):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def participant_chunk_kernel(k, L, who, state, F_ol, hist, base):
+def participant_chunk_kernel(k, L, who, state, F_ol, hist, base, tbase):
     """The simulated participant's open-loop force for steps ``k .. k+L-1`` (see simulator/world.py).
 
     Per trial ``b`` and step ``t``, from the history ``D_b`` steps back (the start state before it)::
@@ -207,7 +207,7 @@ def participant_chunk_kernel(k, L, who, state, F_ol, hist, base):
     ``d`` interpolated linearly, ``xi`` held).  ``F_ol`` (L, B, 3) and ``hist[k:k+L]`` receive the
     result; ``F_vol`` (B, 3) carries the lag's state from chunk to chunk.  Row ``r`` of ``state``
     and ``hist`` holds step ``base + r`` (``base = 0``: the whole trial's history; the metrics-only
-    fast path keeps a sliding window of the last steps).  ``who`` is a :class:`ParticipantArrays`.
+    fast path keeps a sliding window of the last steps); row ``r`` of ``who.target`` holds step ``tbase + r``.  ``who`` is a :class:`ParticipantArrays`.
     """
     D, x0, pred, K_h, F_vol, env, target = who.D, who.x0, who.pred, who.K_h, who.F_vol, who.env, who.target
     drive_c, xi_c, offset_c, factor, noise_ratio, lag_a, k_co = (who.drive_c, who.xi_c, who.offset_c, who.factor,
@@ -259,9 +259,9 @@ def participant_chunk_kernel(k, L, who, state, F_ol, hist, base):
             if e != 0.0:  # + e k_co (q + d): the co-contraction's pull to the aim
                 fr_g = frac[rg]
                 g1 = g0 + 1 if g0 + 1 < n_c else n_c - 1
-                ol0 += e * kc * (target[b, kk, 0] + offset_c[b, g0, 0] * (1.0 - fr_g) + offset_c[b, g1, 0] * fr_g)
-                ol1 += e * kc * (target[b, kk, 1] + offset_c[b, g0, 1] * (1.0 - fr_g) + offset_c[b, g1, 1] * fr_g)
-                ol2 += e * kc * (target[b, kk, 2] + offset_c[b, g0, 2] * (1.0 - fr_g) + offset_c[b, g1, 2] * fr_g)
+                ol0 += e * kc * (target[b, kk - tbase, 0] + offset_c[b, g0, 0] * (1.0 - fr_g) + offset_c[b, g1, 0] * fr_g)
+                ol1 += e * kc * (target[b, kk - tbase, 1] + offset_c[b, g0, 1] * (1.0 - fr_g) + offset_c[b, g1, 1] * fr_g)
+                ol2 += e * kc * (target[b, kk - tbase, 2] + offset_c[b, g0, 2] * (1.0 - fr_g) + offset_c[b, g1, 2] * fr_g)
             F_ol[l, b, 0], F_ol[l, b, 1], F_ol[l, b, 2] = ol0, ol1, ol2
             hist[kk - base, b, 0], hist[kk - base, b, 1], hist[kk - base, b, 2] = ol0, ol1, ol2
             if idx >= 0:  # the next step's f = idx + 1

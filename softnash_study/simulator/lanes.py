@@ -27,11 +27,29 @@ same order), and the measurement goes into the history the participant perceives
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
+from softnash_study.config.targets import target_rows_kernel
 from softnash_study.simulator.kernels import participant_chunk_kernel
+
+
+class TargetWindow(NamedTuple):
+    """The batch's target paths before upsampling (:class:`~softnash_study.config.targets.CoarseTarget`, stacked), and
+    the window of rows they are computed into, a chunk at a time."""
+
+    q_c: np.ndarray  # (B, N_c, 3) the coarse samples
+    dq_c: np.ndarray  # (B, N_c, 3)
+    factor: int
+    h: float
+    centre: np.ndarray  # (3,)
+    blend_s: np.ndarray  # (m,) the start blend (the same for every trial of a protocol)
+    blend_ds: np.ndarray
+    q: np.ndarray  # (B, R, 3) position rows, row r = step base + r (the participant's who.target)
+    qd: np.ndarray  # (B, R, 3) velocity rows
+
 
 #: trials per vector batch (a compile-time constant: the compiler knows every row's offset)
 LANES = 16
@@ -56,11 +74,15 @@ ROWS = 151
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def lanes_kernel(n, gens, noise_scale, servo, plant, who, L, out):
+def lanes_kernel(n, gens, noise_scale, servo, plant, who, L, path, out):
     """:func:`~softnash_study.simulator.fastpath.metrics_kernel` for ``B <= LANES`` trials with the servo's passivity
     off: ``out`` (B, 5) gets ``S_e, S_c, S_a, N_used, N_kept`` per trial; the same arguments but its noise row and
-    the target term's chunk (computed here, step by step, as ``target_term_kernel`` does)."""
-    state, F_ol, target, target_velocity = plant.state, plant.F_ol, servo.q, servo.qd
+    the target term's chunk (computed here, step by step, as ``target_term_kernel`` does).
+
+    ``path`` (:class:`TargetWindow`): the trials' target paths are computed a participant chunk at a time into a
+    window of rows beside the history's (row ``r`` = step ``base + r``; ``who.target`` is ``path.q``), instead of
+    being read from whole-trial arrays."""
+    state, F_ol, target, target_velocity = plant.state, plant.F_ol, path.q, path.qd
     B = plant.xu.shape[0]
     W = plant.ring.shape[1]
     R = state.shape[0]
@@ -84,7 +106,12 @@ def lanes_kernel(n, gens, noise_scale, servo, plant, who, L, out):
                         for i in range(6):
                             state[r, b, i] = state[keep - base + r, b, i]
                 base = keep
-            participant_chunk_kernel(k, n_l, who, state, F_ol, plant.hist, base)
+            steps = np.arange(k, k + n_l)
+            for b in range(B):  # the target path of the chunk's steps
+                target_rows_kernel(path.q_c[b], path.dq_c[b], path.factor, path.h, path.centre, path.blend_s,
+                                   path.blend_ds, steps, target[b, k - base:k + n_l - base],
+                                   target_velocity[b, k - base:k + n_l - base])
+            participant_chunk_kernel(k, n_l, who, state, F_ol, plant.hist, base, base)
             w_start = k
             if plant.noisy:
                 for b in range(B):  # each trial's stream in its order: step by step, 6 draws a step
@@ -96,8 +123,8 @@ def lanes_kernel(n, gens, noise_scale, servo, plant, who, L, out):
         for lane in range(LANES):  # this step's inputs (a padding lane repeats the last trial's)
             b = min(lane, B - 1)
             for i in range(3):
-                S[(Q0 + i) * LANES + lane] = target[b, k, i]
-                S[(QD0 + i) * LANES + lane] = target_velocity[b, k, i]
+                S[(Q0 + i) * LANES + lane] = target[b, k - base, i]
+                S[(QD0 + i) * LANES + lane] = target_velocity[b, k - base, i]
                 S[(FOL0 + i) * LANES + lane] = F_ol[l, b, i]
             S[E_ROW * LANES + lane] = who.env[b, k]
         for j in range(6 * LANES):

@@ -42,7 +42,8 @@ import numpy as np
 from numba import njit
 
 from softnash_study.config.protocol import Population, Protocol, as_vector3
-from softnash_study.config.targets import TargetPath, first_order_lowpass, standard_normal_kernel, upsample_factor
+from softnash_study.config.targets import (CoarseTarget, TargetPath, first_order_lowpass, standard_normal_kernel,
+                                           target_rows_kernel, upsample_factor)
 from softnash_study.control.dynamics import stylus_model
 from softnash_study.control.doubling import human_best_response_doubling
 from softnash_study.control.modes import ModeGains, human_weights
@@ -118,17 +119,6 @@ def draw_deviations(*, rng: np.random.Generator, duration_s: float, rate_per_min
     return out
 
 
-def _ramps(dev: Deviation, tt: np.ndarray, derivative: bool = True) -> tuple[np.ndarray, Optional[np.ndarray]]:
-    """The envelope of ``dev`` at the times ``tt`` inside it (raised-cosine ramps) and its derivative
-    (:func:`ramps_kernel`)."""
-    ramp = min(DEVIATION_RAMP_S, dev.duration_s / 2)
-    tt = np.ascontiguousarray(tt, dtype=float)
-    e = np.empty_like(tt)
-    de = np.empty_like(tt) if derivative else None
-    ramps_kernel(dev.onset_s, dev.onset_s + dev.duration_s, ramp, tt, e, de)
-    return e, de
-
-
 @njit(cache=True, nogil=True)
 def ramps_kernel(t0, t1, ramp, tt, e, de):
     """Raised-cosine ramps up over ``[t0, t0 + ramp]`` and down over ``[t1 - ramp, t1]``, at the times ``tt``::
@@ -150,14 +140,6 @@ def ramps_kernel(t0, t1, ramp, tt, e, de):
             de[k] = a - b
 
 
-def _deviation_window(dev: Deviation, t: np.ndarray) -> tuple[slice, np.ndarray, np.ndarray]:
-    """The samples of ascending ``t`` inside ``dev`` (``t0 <= t <= t1``), its envelope and the envelope's derivative."""
-    t0, t1 = dev.onset_s, dev.onset_s + dev.duration_s
-    w = slice(int(np.searchsorted(t, t0, "left")), int(np.searchsorted(t, t1, "right")))
-    e, de = _ramps(dev, t[w])
-    return w, e, de
-
-
 def _first_sample_at(t: float, n: int, dt: float, *, inclusive: bool) -> int:
     """The first ``k`` in ``0 .. n`` with ``k dt >= t`` (``inclusive``) or ``k dt > t``: what ``searchsorted`` finds
     in ``arange(n) * dt``, from the products ``k dt`` themselves (no time axis of the whole trial)."""
@@ -171,29 +153,24 @@ def _first_sample_at(t: float, n: int, dt: float, *, inclusive: bool) -> int:
     return k
 
 
-def deviation_signals(deviations: list[Deviation], t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Offset ``d(t)`` (N, 3), its derivative, and the envelope ``e(t)`` in [0, 1] (N,), at ascending times ``t``."""
-    env = np.zeros_like(t)
-    d = np.zeros((t.shape[0], 3))
-    dd = np.zeros((t.shape[0], 3))
-    for dev in deviations:
-        w, e, de = _deviation_window(dev, t)
-        env[w] = e
-        off = np.asarray(dev.offset_m)
-        d[w] = e[:, None] * off
-        dd[w] = de[:, None] * off
-    return d, dd, env
-
-
-def deviation_envelope(deviations: list[Deviation], n: int, dt: float) -> np.ndarray:
-    """The envelope ``e(t)`` of :func:`deviation_signals` at the servo samples ``t = k dt``, ``k < n``, as float32
-    (N,): the same values as at ``arange(n) * dt``, computed at the deviations' samples only."""
+def deviation_signals(deviations: list[Deviation], n: int, dt: float, M: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The offset ``d(t)`` and its derivative at the coarse samples ``t = min(i M, n - 1) dt`` (``(N_c, 3)`` each)
+    and the envelope ``e(t)`` in [0, 1] at the servo samples ``t = k dt``, ``k < n``, as float32 (N,); each
+    deviation's samples are ``t0 <= t <= t1`` (tests/simulator/test_setup_kernels.py: numpy's values at the whole time axis), computed there only."""
+    n_c = -(-n // M) + 1
+    t_c = np.minimum(np.arange(n_c) * M, n - 1) * dt
+    d_c, dd_c = np.zeros((n_c, 3)), np.zeros((n_c, 3))
     env = np.zeros(n, dtype=np.float32)
-    for dev in deviations:
-        lo = _first_sample_at(dev.onset_s, n, dt, inclusive=True)
-        hi = _first_sample_at(dev.onset_s + dev.duration_s, n, dt, inclusive=False)
-        env[lo:hi], _ = _ramps(dev, np.arange(lo, hi) * dt, derivative=False)
-    return env
+    if deviations:
+        spec = np.zeros((len(deviations), 10))  # t0, t1, ramp, servo steps lo, hi, coarse samples lo, hi, offset
+        for j, dev in enumerate(deviations):
+            t0, t1 = dev.onset_s, dev.onset_s + dev.duration_s
+            spec[j, :7] = (t0, t1, min(DEVIATION_RAMP_S, dev.duration_s / 2),
+                           _first_sample_at(t0, n, dt, inclusive=True), _first_sample_at(t1, n, dt, inclusive=False),
+                           np.searchsorted(t_c, t0, "left"), np.searchsorted(t_c, t1, "right"))
+            spec[j, 7:] = dev.offset_m
+        deviations_kernel(spec, t_c, dt, d_c, dd_c, env)
+    return d_c, dd_c, env
 
 
 @dataclass
@@ -241,15 +218,17 @@ def human_gains(protocol: Protocol, params: ParticipantParams, mode: ModeGains, 
     return human_best_response_doubling(np.asarray(mode.K_eff), A=A, B=B, Q_h=Q_h, R_h=R_h)
 
 
-def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mode: ModeGains, target: TargetPath,
-                           trial_seed: int, plant: tuple | None = None, K_h: np.ndarray | None = None) -> OperatorTrial:
+def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mode: ModeGains,
+                           target: TargetPath | CoarseTarget, trial_seed: int, plant: tuple | None = None,
+                           K_h: np.ndarray | None = None) -> OperatorTrial:
     """Precompute the open-loop parts of the participant's behaviour for one trial.
 
-    ``plant`` (:func:`true_plant`) and ``K_h`` (:func:`human_gains`) may be passed in when
-    already computed for this participant (and mode).
+    ``target`` is the trial's path at the servo rate, or before upsampling (the same numbers: only its coarse
+    samples' rows are needed here).  ``plant`` (:func:`true_plant`) and ``K_h`` (:func:`human_gains`) may be
+    passed in when already computed for this participant (and mode).
     """
     dt = protocol.trial.dt
-    n = target.position.shape[0]
+    n = target.n if isinstance(target, CoarseTarget) else target.position.shape[0]
     rng = np.random.default_rng(np.random.SeedSequence([int(trial_seed), int(params.seed), 0x0FE1]))
     pop = protocol.population
     devs = draw_deviations(rng=rng, duration_s=n * dt, rate_per_min=params.deviation_rate_per_min,
@@ -264,26 +243,27 @@ def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mod
     M = upsample_factor(dt)
     hc = M * dt
     n_c = -(-n // M) + 1
-    idx_c = np.minimum(np.arange(n_c) * M, n - 1)  # the coarse samples' servo steps
-    d_c, dd_c, _ = deviation_signals(devs, idx_c * dt)  # the offset is needed at the coarse samples only
-    env = deviation_envelope(devs, n, dt)
-    gd_c = _coarse_rows(target.velocity, M) + dd_c
-    # bandwidth-limited estimate of the aim velocity
+    d_c, dd_c, env = deviation_signals(devs, n, dt, M)  # the offset is needed at the coarse samples only
+    # the aim velocity g' = q' + d' low-passed (bandwidth-limited estimate) and the extrapolated aim point
     af = np.exp(-2 * np.pi * params.anticipation_bandwidth_hz * hc)
-    gd_f = _lowpass(gd_c, af)
-    g_hat = _coarse_rows(target.position, M) + d_c + pred * gd_f
+    gd_f, g_hat = np.empty((n_c, 3)), np.empty((n_c, 3))
+    if isinstance(target, CoarseTarget):  # the path's rows at the coarse samples' steps, computed
+        q_r, qd_r = np.empty((n_c, 3)), np.empty((n_c, 3))
+        target_rows_kernel(target.q_c, target.dq_c, target.factor, target.h, target.centre, target.blend_s,
+                           target.blend_ds, np.minimum(np.arange(n_c) * M, n - 1), q_r, qd_r)
+        aim_kernel(q_r, qd_r, 1, d_c, dd_c, pred, af, gd_f, g_hat)
+    else:
+        aim_kernel(target.position, target.velocity, M, d_c, dd_c, pred, af, gd_f, g_hat)
     # the drive from the (delayed) view of the aim: K_h [g_hat; g'_f] + b_tot g'_f + sat(K_fp d).
     # K_fp d is the fixture force the operator expects at the offset aim; the operator has felt the
     # fixture's force limit, so the expected force saturates at safety.max_force_N
     K_fp = np.asarray(mode.K_eff)[:, :3]
-    comp = _rows_times(d_c, K_fp)
-    cn = np.sqrt((comp[:, 0] * comp[:, 0] + comp[:, 1] * comp[:, 1]) + comp[:, 2] * comp[:, 2])  # the row norms
-    comp *= np.minimum(1.0, protocol.safety.max_force_N / np.maximum(cn, 1e-12))[:, None]
-    drive_c = _rows_times(g_hat, K_h[:, :3]) + _rows_times(gd_f, K_h[:, 3:]) + gd_f * b_tot + comp
     # remnant: white noise low-passed at 1 Hz, scaled to remnant_N
     rem = _lowpass(_normals(rng, n_c), np.exp(-2 * np.pi * 1.0 * hc))
-    rem *= params.remnant_N / max(rem.std(), 1e-12)
-    drive_c += rem
+    drive_c = np.empty((n_c, 3))
+    drive_kernel(_rows_times(d_c, K_fp), float(protocol.safety.max_force_N), _rows_times(g_hat, K_h[:, :3]),
+                 _rows_times(gd_f, K_h[:, 3:]), gd_f, np.asarray(b_tot, dtype=float), rem,
+                 params.remnant_N / max(rem.std(), 1e-12), drive_c)
     xi_c = _normals(rng, n_c)  # after the remnant's: the order of the trial's stream
     s1 = params.stiffening - 1.0
     return OperatorTrial(A=A, B=B, K_h=K_h, delay_steps=D, prediction_s=pred,
@@ -294,10 +274,56 @@ def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mod
                          deviations=devs, sensor_seed=int(rng.integers(0, 2**31 - 1)))
 
 
-def _coarse_rows(x: np.ndarray, M: int) -> np.ndarray:
-    """``x[min(i M, n - 1)]`` for ``i = 0 .. ceil(n / M)``: every ``M``-th row and the last (a strided copy; the same
-    rows as indexing with the coarse samples' steps)."""
-    return np.concatenate((x[::M], x[-1:]))
+@njit(cache=True, nogil=True)
+def deviations_kernel(spec, t_c, dt, d_c, dd_c, env):
+    """Each deviation's envelope (:func:`ramps_kernel`) at the servo steps ``lo .. hi-1`` (``t = k dt``) into ``env``,
+    and ``d = e offset``, ``d' = e' offset`` at its coarse samples into ``d_c``, ``dd_c``."""
+    for j in range(spec.shape[0]):
+        t0, t1, ramp = spec[j, 0], spec[j, 1], spec[j, 2]
+        lo, hi, clo, chi = int(spec[j, 3]), int(spec[j, 4]), int(spec[j, 5]), int(spec[j, 6])
+        tt = np.empty(max(hi - lo, 0))
+        for k in range(lo, hi):
+            tt[k - lo] = k * dt
+        e = np.empty_like(tt)
+        ramps_kernel(t0, t1, ramp, tt, e, None)
+        for k in range(lo, hi):
+            env[k] = np.float32(e[k - lo])
+        tc = t_c[clo:chi].copy()
+        ec, dec = np.empty_like(tc), np.empty_like(tc)
+        ramps_kernel(t0, t1, ramp, tc, ec, dec)
+        for i in range(chi - clo):
+            for a in range(3):
+                d_c[clo + i, a] = ec[i] * spec[j, 7 + a]
+                dd_c[clo + i, a] = dec[i] * spec[j, 7 + a]
+
+
+@njit(cache=True, nogil=True)
+def aim_kernel(pos, vel, M, d_c, dd_c, pred, af, gd_f, g_hat):
+    """At the coarse samples ``i`` (servo step ``r = min(i M, n - 1)``): the aim velocity ``g' = q'[r] + d'``, low-passed
+    ``g'_f[i] = z + (1 - af) g'[i]``, ``z = af g'_f[i]`` (started at ``z = af g'[0]``: no start transient), and the
+    extrapolated aim point ``g_hat = (q[r] + d) + a D g'_f``, in the order numpy computed them."""
+    n = pos.shape[0]
+    b0 = 1.0 - af
+    for a in range(3):
+        z = af * (vel[0, a] + dd_c[0, a])
+        for i in range(gd_f.shape[0]):
+            r = min(i * M, n - 1)
+            y = z + b0 * (vel[r, a] + dd_c[i, a])
+            z = af * y
+            gd_f[i, a] = y
+            g_hat[i, a] = (pos[r, a] + d_c[i, a]) + pred * y
+
+
+@njit(cache=True, nogil=True)
+def drive_kernel(comp, max_force, Kp_g, Kv_g, gd_f, b_tot, rem, rem_scale, out):
+    """``drive = ((K_h,p g_hat + K_h,v g'_f) + b_tot g'_f) + sat(K_fp d) + remnant``: ``comp = K_fp d`` scaled to at most
+    ``max_force`` per row, the remnant ``rem`` scaled by ``rem_scale`` (numpy's order of operations)."""
+    for i in range(comp.shape[0]):
+        c0, c1, c2 = comp[i, 0], comp[i, 1], comp[i, 2]
+        cn = np.sqrt((c0 * c0 + c1 * c1) + c2 * c2)
+        s = min(1.0, max_force / max(cn, 1e-12))
+        for a in range(3):
+            out[i, a] = (((Kp_g[i, a] + Kv_g[i, a]) + gd_f[i, a] * b_tot[a]) + comp[i, a] * s) + rem[i, a] * rem_scale
 
 
 def _normals(rng: np.random.Generator, n: int) -> np.ndarray:

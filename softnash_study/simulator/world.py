@@ -94,7 +94,7 @@ class SimWorld:
                  chunk: int, window: int, dt: float, dtype=np.float64, history_rows: Optional[int] = None):
         B = len(trials)
         target = np.asarray(target)
-        if target.shape[:2] != (B, int(n_samples)):
+        if target.shape[0] != B or target.shape[1] not in (int(n_samples), history_rows):
             raise ValueError(f"target: expected ({B}, {n_samples}, 3) but found {target.shape}")
         start = target[:, 0].astype(float)
         self.B, self.n = B, int(n_samples)
@@ -196,7 +196,7 @@ class SimWorld:
         """The participant's open-loop force for steps k .. k+L-1 from the history at least D steps back."""
         L = min(self.chunk, self.n - k)
         self._chunk_start = k
-        participant_chunk_kernel(k, L, self._who, self.state, self.F_ol, self.human_force_hist, 0)
+        participant_chunk_kernel(k, L, self._who, self.state, self.F_ol, self.human_force_hist, 0, 0)
         if self._noisy:
             for b, rng in enumerate(self._rngs):
                 self._noise[:L, b] = rng.standard_normal((L, 6)) * self._noise_scale

@@ -17,8 +17,7 @@ from softnash_study.config.targets import generate_target, hermite_kernel
 from softnash_study.records import FLAG_PASSIVITY_NEGATIVE
 from softnash_study.simulator.batch import TrialSpec, simulate_batch
 from softnash_study.simulator.fastpath import simulate_metrics
-from softnash_study.simulator.participant import (Deviation, _deviation_window, deviation_envelope, draw_deviations,
-                                                  participant_seed)
+from softnash_study.simulator.participant import Deviation, deviation_signals, draw_deviations, participant_seed
 
 N_STEPS = 6000
 
@@ -51,17 +50,31 @@ def test_the_passivity_observer_never_changes_the_force():
     assert fast_obs == fast_off
 
 
+def deviation_window(dev, t):
+    """The samples of ascending ``t`` inside ``dev`` (``t0 <= t <= t1``), its raised-cosine envelope and the
+    envelope's derivative, in numpy: the definition the compiled deviations are held to."""
+    ramp = min(0.3, dev.duration_s / 2)
+    t0, t1 = dev.onset_s, dev.onset_s + dev.duration_s
+    w = slice(int(np.searchsorted(t, t0, "left")), int(np.searchsorted(t, t1, "right")))
+    up = np.clip((t[w] - t0) / ramp, 0, 1)
+    down = np.clip((t1 - t[w]) / ramp, 0, 1)
+    e = np.minimum(0.5 * (1 - np.cos(np.pi * up)), 0.5 * (1 - np.cos(np.pi * down)))
+    de = np.where(up < 1, 0.5 * np.pi / ramp * np.sin(np.pi * up), 0.0) - np.where(
+        down < 1, 0.5 * np.pi / ramp * np.sin(np.pi * down), 0.0)
+    return w, e, de
+
+
 def _envelope_on_the_time_axis(devs, n, dt):
     t = np.arange(n) * dt
     env = np.zeros(n)
     for dev in devs:
-        w, e, _ = _deviation_window(dev, t)
+        w, e, _ = deviation_window(dev, t)
         env[w] = e
     return env.astype(np.float32)
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_deviation_envelope_equals_the_envelope_on_the_whole_time_axis(seed):
+def test_the_deviations_equal_their_numpy_definition_on_the_whole_time_axis(seed):
     dt, n = 1e-3, 60000
     rng = np.random.default_rng(seed)
     devs = draw_deviations(rng=rng, duration_s=n * dt, rate_per_min=6.0, duration_range=[0.4, 3.0],
@@ -71,10 +84,17 @@ def test_deviation_envelope_equals_the_envelope_on_the_whole_time_axis(seed):
     devs += [Deviation(onset_s=0.0, duration_s=0.25, offset_m=(0.01, 0.0, 0.0)),
              Deviation(onset_s=1234 * dt, duration_s=(1734 - 1234) * dt, offset_m=(0.0, 0.01, 0.0)),
              Deviation(onset_s=59.5, duration_s=2.0, offset_m=(0.0, 0.0, 0.01))]
-    env = deviation_envelope(devs, n, dt)
+    d_c, dd_c, env = deviation_signals(devs, n, dt, 10)
     assert env.dtype == np.float32 and env.shape == (n,)
     assert np.array_equal(env, _envelope_on_the_time_axis(devs, n, dt))
     assert env.max() == 1.0 and (env > 0).mean() > 0.05
+    # the offset and its derivative at the coarse samples
+    t_c = np.minimum(np.arange(n // 10 + 1) * 10, n - 1) * dt
+    d, dd = np.zeros((t_c.size, 3)), np.zeros((t_c.size, 3))
+    for dev in devs:
+        w, e, de = deviation_window(dev, t_c)
+        d[w], dd[w] = e[:, None] * np.asarray(dev.offset_m), de[:, None] * np.asarray(dev.offset_m)
+    assert np.array_equal(d_c, d) and np.array_equal(dd_c, dd) and np.abs(dd).max() > 0
 
 
 @pytest.mark.parametrize("dt", [1e-3, 1e-2, 2.5e-4])
