@@ -92,11 +92,15 @@ def paired_tests(cells, modes: Sequence[str], reference: str) -> dict:
     ``p_holm`` is Holm's adjustment over the modes of this metric.
     """
     out = []
+    cols = list(cells.columns)
+    X = cells.to_numpy(float)  # (numpy, not a DataFrame per mode: a power analysis runs this for every study)
+    ref = X[:, cols.index(reference)]
     for m in modes:
         if m == reference:
             continue
-        both = cells[[m, reference]].dropna()
-        dif = (both[m] - both[reference]).to_numpy(float)
+        x = X[:, cols.index(m)]
+        both = ~(np.isnan(x) | np.isnan(ref))  # the participants with both (dropna)
+        dif = x[both] - ref[both]
         n = int(dif.size)
         row = {"mode": m, "n": n, "mean_diff": float(dif.mean()) if n else math.nan, "t": math.nan,
                "df": float(n - 1) if n else math.nan, "p": math.nan, "dz": math.nan}
