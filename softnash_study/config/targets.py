@@ -170,10 +170,10 @@ def upsample_target(ct: CoarseTarget, out: Optional[tuple[np.ndarray, np.ndarray
 
 
 @njit(cache=True, nogil=True)
-def target_rows_kernel(q_c, dq_c, factor, h, centre, blend_s, blend_ds, steps, out_q, out_qd):
+def target_rows_kernel(q_c, dq_c, factor, w, centre, blend_s, blend_ds, steps, out_q, out_qd):
     """Rows ``steps`` of :func:`upsample_target`'s path into ``out_q``, ``out_qd`` (row ``j`` = step ``steps[j]``),
-    without the rest: the same formula and order (:func:`hermite_kernel`, then the start blend)."""
-    w = hermite_weights(factor, h)
+    without the rest: the same formula and order (:func:`hermite_kernel` with its weights ``w`` =
+    :func:`hermite_weights`, then the start blend)."""
     m = blend_s.shape[0]
     for j in range(steps.shape[0]):
         k = steps[j]

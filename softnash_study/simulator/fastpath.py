@@ -34,7 +34,7 @@ from typing import Optional, Sequence
 import numpy as np
 from numba import njit
 
-from softnash_study.config.targets import coarse_target, target_rows_kernel, upsample_target
+from softnash_study.config.targets import coarse_target, hermite_weights, target_rows_kernel, upsample_target
 from softnash_study.control.modes import StudyGains, compute_gains
 from softnash_study.errors import InputError
 from softnash_study.servo.kernel import servo_kernel, target_term_kernel
@@ -287,10 +287,10 @@ def _target_window(paths, rows: int) -> TargetWindow:
     p0 = paths[0]
     B = len(paths)
     window = TargetWindow(q_c=np.stack([p.q_c for p in paths]), dq_c=np.stack([p.dq_c for p in paths]), factor=p0.factor,
-                          h=p0.h, centre=p0.centre, blend_s=p0.blend_s, blend_ds=p0.blend_ds,
-                          q=np.zeros((B, rows, 3)), qd=np.zeros((B, rows, 3)))
+                          w=hermite_weights(p0.factor, p0.h), centre=p0.centre, blend_s=p0.blend_s,
+                          blend_ds=p0.blend_ds, q=np.zeros((B, rows, 3)), qd=np.zeros((B, rows, 3)))
     first = np.zeros(1, dtype=np.int64)
     for b in range(B):
-        target_rows_kernel(window.q_c[b], window.dq_c[b], window.factor, window.h, window.centre, window.blend_s,
+        target_rows_kernel(window.q_c[b], window.dq_c[b], window.factor, window.w, window.centre, window.blend_s,
                            window.blend_ds, first, window.q[b, :1], window.qd[b, :1])
     return window

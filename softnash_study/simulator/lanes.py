@@ -43,7 +43,7 @@ class TargetWindow(NamedTuple):
     q_c: np.ndarray  # (B, N_c, 3) the coarse samples
     dq_c: np.ndarray  # (B, N_c, 3)
     factor: int
-    h: float
+    w: np.ndarray  # (factor, 8) the Hermite weights (config.targets.hermite_weights)
     centre: np.ndarray  # (3,)
     blend_s: np.ndarray  # (m,) the start blend (the same for every trial of a protocol)
     blend_ds: np.ndarray
@@ -108,7 +108,7 @@ def lanes_kernel(n, gens, noise_scale, servo, plant, who, L, path, out):
                 base = keep
             steps = np.arange(k, k + n_l)
             for b in range(B):  # the target path of the chunk's steps
-                target_rows_kernel(path.q_c[b], path.dq_c[b], path.factor, path.h, path.centre, path.blend_s,
+                target_rows_kernel(path.q_c[b], path.dq_c[b], path.factor, path.w, path.centre, path.blend_s,
                                    path.blend_ds, steps, target[b, k - base:k + n_l - base],
                                    target_velocity[b, k - base:k + n_l - base])
             participant_chunk_kernel(k, n_l, who, state, F_ol, plant.hist, base, base)

@@ -42,8 +42,8 @@ import numpy as np
 from numba import njit
 
 from softnash_study.config.protocol import Population, Protocol, as_vector3
-from softnash_study.config.targets import (CoarseTarget, TargetPath, first_order_lowpass, standard_normal_kernel,
-                                           target_rows_kernel, upsample_factor)
+from softnash_study.config.targets import (CoarseTarget, TargetPath, first_order_lowpass, hermite_weights,
+                                           standard_normal_kernel, target_rows_kernel, upsample_factor)
 from softnash_study.control.dynamics import stylus_model
 from softnash_study.control.doubling import human_best_response_doubling
 from softnash_study.control.modes import ModeGains, human_weights
@@ -130,10 +130,13 @@ def ramps_kernel(t0, t1, ramp, tt, e, de):
     into ``e`` (and ``de`` unless None), in numpy's order of operations (``math.cos`` and ``math.sin`` are
     numpy's here, value for value: tests/simulator/test_setup_kernels.py)."""
     rate = 0.5 * np.pi / ramp
+    flat = 0.5 * (1.0 - math.cos(np.pi * 1.0))  # a ramp's value where it is clipped at 1 (the plateau), once
     for k in range(tt.shape[0]):
         up = min(max((tt[k] - t0) / ramp, 0.0), 1.0)
         down = min(max((t1 - tt[k]) / ramp, 0.0), 1.0)
-        e[k] = min(0.5 * (1.0 - math.cos(np.pi * up)), 0.5 * (1.0 - math.cos(np.pi * down)))
+        e_up = flat if up == 1.0 else 0.5 * (1.0 - math.cos(np.pi * up))
+        e_down = flat if down == 1.0 else 0.5 * (1.0 - math.cos(np.pi * down))
+        e[k] = min(e_up, e_down)
         if de is not None:
             a = rate * math.sin(np.pi * up) if up < 1.0 else 0.0
             b = rate * math.sin(np.pi * down) if down < 1.0 else 0.0
@@ -249,8 +252,8 @@ def prepare_operator_trial(*, protocol: Protocol, params: ParticipantParams, mod
     gd_f, g_hat = np.empty((n_c, 3)), np.empty((n_c, 3))
     if isinstance(target, CoarseTarget):  # the path's rows at the coarse samples' steps, computed
         q_r, qd_r = np.empty((n_c, 3)), np.empty((n_c, 3))
-        target_rows_kernel(target.q_c, target.dq_c, target.factor, target.h, target.centre, target.blend_s,
-                           target.blend_ds, np.minimum(np.arange(n_c) * M, n - 1), q_r, qd_r)
+        target_rows_kernel(target.q_c, target.dq_c, target.factor, hermite_weights(target.factor, target.h),
+                           target.centre, target.blend_s, target.blend_ds, np.minimum(np.arange(n_c) * M, n - 1), q_r, qd_r)
         aim_kernel(q_r, qd_r, 1, d_c, dd_c, pred, af, gd_f, g_hat)
     else:
         aim_kernel(target.position, target.velocity, M, d_c, dd_c, pred, af, gd_f, g_hat)

@@ -203,7 +203,8 @@ def run_power(loaded, *, participants: Sequence[int], studies: int, out_dir: Pat
     done = sum(len(v) for v in results.values())
     if on_progress:
         on_progress(done, total)
-    todo = [(n, a, b) for n, a, b in plan if (n, a) not in results]
+    # the largest studies first: the last tasks to finish are then the shortest, and no worker waits long for one
+    todo = sorted(((n, a, b) for n, a, b in plan if (n, a) not in results), key=lambda t: (-t[0], t[1]))
     n_workers = 0
     if todo:
         n_workers = _run_chunks(loaded, seed, todo, out, results, scheduler, workers,
