@@ -10,7 +10,12 @@ run, on the same machine state:
 4. the planned tests of one study alone (closed forms);
 5. where one study's CPU time goes, in one process: the compiled step loop (ns per trial-step) and the
    per-trial setup around it (target path, the participant's trial, the human's Riccati gain, the
-   batch's world), timed around each call of the loop.
+   batch's world), timed around each call of the loop;
+6. ``softnash power`` itself (``run_power``: a LocalCluster of 2 workers, chunks saved, figures written) for
+   n = 8, 12, 16, 24 x ``--power-studies`` studies, and the 4 x 500 analysis that rate gives.
+
+The benchmark runs with the local workers' malloc settings (simulator/cluster.py ``WORKER_MALLOC``; it
+re-starts itself with them), so the process pool's numbers are those of a power analysis's workers.
 
 The machine may be shared: the load average before and after is printed; compare the rows with each
 other, not with figures from another run.
@@ -34,7 +39,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as in dask workers: no BLA
 
 from softnash_study.analysis.planned import planned_contrasts, study_tests  # noqa: E402
 from softnash_study.config.protocol import load_protocol  # noqa: E402
-from softnash_study.simulator.power import run_chunk, simulate_study_metrics  # noqa: E402
+from softnash_study.simulator.cluster import WORKER_MALLOC  # noqa: E402
+from softnash_study.simulator.power import run_chunk, run_power, simulate_study_metrics  # noqa: E402
 from softnash_study.simulator.study import simulate_study  # noqa: E402
 
 _LP = None
@@ -63,7 +69,7 @@ def _breakdown(lp, n: int) -> tuple[float, float]:
     """CPU of one study (best of 2): setup ms per trial, step-loop ns per trial-step (the loop timed per call)."""
     from softnash_study.simulator import fastpath
 
-    loop = fastpath.metrics_kernel
+    loop = fastpath.lanes_kernel
     spent = [0.0]
 
     def timed(*a):
@@ -71,7 +77,7 @@ def _breakdown(lp, n: int) -> tuple[float, float]:
         loop(*a)
         spent[0] += time.process_time() - t
 
-    fastpath.metrics_kernel = timed
+    fastpath.lanes_kernel = timed
     best = None
     try:
         for seed in (31, 32):
@@ -81,7 +87,7 @@ def _breakdown(lp, n: int) -> tuple[float, float]:
             total = time.process_time() - t0
             best = min(best or (total, spent[0]), (total, spent[0]))
     finally:
-        fastpath.metrics_kernel = loop
+        fastpath.lanes_kernel = loop
     p = lp.protocol
     trials = n * len(p.modes)
     total, in_loop = best
@@ -94,7 +100,10 @@ def main() -> None:
     ap.add_argument("--participants", type=int, default=12)
     ap.add_argument("--studies", type=int, default=6, help="studies for the throughput row")
     ap.add_argument("--repeats", type=int, default=3, help="repeats of the fast-path study (best and median)")
+    ap.add_argument("--power-studies", type=int, default=20, help="studies per sample size for the softnash power row")
     args = ap.parse_args()
+    if any(os.environ.get(k) != v for k, v in WORKER_MALLOC.items()):
+        os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **WORKER_MALLOC})
     lp = load_protocol(args.protocol)
     p = lp.protocol
     n = args.participants
@@ -142,7 +151,15 @@ def main() -> None:
           f"({loop_ns * n * len(p.modes) * p.trial.n_samples * 1e-9:.2f} s), setup {setup_ms:.2f} ms per trial "
           f"({setup_ms * n * len(p.modes) / 1e3:.2f} s) CPU")
     est = 4 * 500 * (8 + 12 + 16 + 24) / 4 / n * (thr / args.studies)
-    print(f"  a 4 x 500 analysis at n = 8, 12, 16, 24 would take about {est / 60:.0f} min at this rate")
+    print(f"  a 4 x 500 analysis at n = 8, 12, 16, 24 would take about {est / 60:.1f} min at the tasks' rate")
+    k = args.power_studies
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        run_power(lp, participants=[8, 12, 16, 24], studies=k, out_dir=Path(tmp), seed=5, workers=2)
+        wall = time.perf_counter() - t0
+    print(f"  softnash power, n = 8, 12, 16, 24 x {k} studies (LocalCluster, 2 workers, start-up and figures "
+          f"included): {wall:.1f} s = {wall / (4 * k):.3f} s per study; 4 x 500 at this rate: "
+          f"{wall / (4 * k) * 2000 / 60:.1f} min")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 

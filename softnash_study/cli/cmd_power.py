@@ -44,7 +44,9 @@ def power(
     console = Console(file=sys.stderr)
     columns = (TextColumn("studies"), BarColumn(), MofNCompleteColumn(), TextColumn("elapsed"), TimeElapsedColumn(),
                TextColumn("left"), TimeRemainingColumn())
-    with Progress(*columns, console=console, transient=False, disable=not sys.stderr.isatty()) as prog:
+    # 2 redraws a second: a study ends every ~0.3 s, and the driver shares the cores with the workers
+    with Progress(*columns, console=console, transient=False, refresh_per_second=2,
+                  disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("power", total=None)
         state = {"first": None}
 
