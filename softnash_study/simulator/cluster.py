@@ -46,7 +46,7 @@ def dask_client(scheduler: Optional[str], workers: int, *, command: str):
 
     n = workers or os.cpu_count() or 1
     with warnings.catch_warnings(), _ctrl_c_for_the_driver_only(), dask.config.set(
-            {"distributed.nanny.pre-spawn-environ": worker_environ()}):
+            {"distributed.nanny.pre-spawn-environ": worker_environ(), **WORKER_CONFIG}):
         # its status HTTP server moves to a free port when 8787 is taken: fine
         warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
@@ -57,6 +57,11 @@ def dask_client(scheduler: Optional[str], workers: int, *, command: str):
 #: glibc malloc settings of the local workers: arrays up to 64 MiB come from the heap, and the heap is not handed
 #: back to the system before 256 MiB are free (man 3 mallopt, M_MMAP_THRESHOLD and M_TRIM_THRESHOLD)
 WORKER_MALLOC = {"MALLOC_MMAP_THRESHOLD_": str(64 << 20), "MALLOC_TRIM_THRESHOLD_": str(256 << 20)}
+
+
+#: dask settings of the local workers: no statistical profiler (it samples the task thread's stack every 10 ms
+#: for the dashboard, which is off here)
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
 
 
 def worker_environ() -> dict:

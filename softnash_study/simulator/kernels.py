@@ -207,7 +207,9 @@ def participant_chunk_kernel(k, L, who, state, F_ol, hist, base, tbase):
     ``d`` interpolated linearly, ``xi`` held).  ``F_ol`` (L, B, 3) and ``hist[k:k+L]`` receive the
     result; ``F_vol`` (B, 3) carries the lag's state from chunk to chunk.  Row ``r`` of ``state``
     and ``hist`` holds step ``base + r`` (``base = 0``: the whole trial's history; the metrics-only
-    fast path keeps a sliding window of the last steps); row ``r`` of ``who.target`` holds step ``tbase + r``.  ``who`` is a :class:`ParticipantArrays`.
+    fast path keeps a sliding window of the last steps); row ``r`` of ``who.target`` holds step
+    ``tbase + r`` (the lanes kernel computes the path into such a window).  ``who`` is a
+    :class:`ParticipantArrays`.
     """
     D, x0, pred, K_h, F_vol, env, target = who.D, who.x0, who.pred, who.K_h, who.F_vol, who.env, who.target
     drive_c, xi_c, offset_c, factor, noise_ratio, lag_a, k_co = (who.drive_c, who.xi_c, who.offset_c, who.factor,
