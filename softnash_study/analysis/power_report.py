@@ -88,9 +88,12 @@ def plot_power(doc: dict, stem: Path, *, test: str = "mixed") -> list[Path]:
     rows = -(-len(metrics) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.6 * rows), squeeze=False, sharex=True)
     colors = ["#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "#F0E442", "#000000"]
+    # one colour per contrast label in every panel, and one legend for all of them
+    labels = list(dict.fromkeys(c["label"].split(": ", 1)[1] for c in doc["contrasts"]))
     for ax, metric in zip(axes.flat, metrics):
         cs = [c for c in doc["contrasts"] if c["metric"] == metric]
-        for i, c in enumerate(cs):
+        for c in cs:
+            i = labels.index(c["label"].split(": ", 1)[1])
             ns = [r["participants"] for r in c["by_n"]]
             pw = [r[test]["power"] for r in c["by_n"]]
             lo = [r[test]["power"] - r[test]["ci95"][0] for r in c["by_n"]]
@@ -107,12 +110,18 @@ def plot_power(doc: dict, stem: Path, *, test: str = "mixed") -> list[Path]:
         ax.set_title(METRIC_LABELS.get(metric, metric), fontsize=10)
         ax.set_ylabel(f"power ({TEST_NAMES[test]})")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="best", ncol=1 if len(cs) < 5 else 2, framealpha=0.85)
     for ax in axes.flat[len(metrics):]:
         ax.set_visible(False)
     for ax in axes[-1]:
         ax.set_xlabel("participants")
-    fig.tight_layout()
+    # the legend below the panels, off the curves
+    handles = {}
+    for ax in axes.flat[:len(metrics)]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    ncol = min(4, len(labels))
+    fig.tight_layout(rect=(0, (0.035 * -(-len(labels) // ncol) + 0.02) * 2 / rows, 1, 1))
+    fig.legend([handles[lab] for lab in labels], labels, loc="lower center", ncol=ncol, fontsize=8, frameon=False)
     paths = []
     for ext in ("pdf", "svg", "png"):
         path = stem.with_suffix(f".{ext}")
@@ -139,3 +148,4 @@ def write_outputs(out: Path, loaded, by_n: dict, contrasts, *, alpha: float, see
     except ImportError:
         pass  # matplotlib (the analysis extra) missing: the numbers are written, the figure is not
     return doc, files
+
