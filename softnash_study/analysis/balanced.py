@@ -130,7 +130,9 @@ def wilson_interval(successes: int, trials: int, *, z: float = 1.959963984540054
 
         c = (p + z^2 / 2m) / (1 + z^2 / m),  h = z / (1 + z^2 / m) sqrt(p (1 - p) / m + z^2 / 4m^2)
 
-    with ``p = successes / trials``; ``(c - h, c + h)``.  NaN for ``trials == 0``.
+    with ``p = successes / trials``; ``(c - h, c + h)``.  NaN for ``trials == 0``.  At ``p = 0`` the lower
+    bound is exactly 0 and at ``p = 1`` the upper bound exactly 1 (``c = h`` and ``c + h = 1`` there; in floating
+    point they came out ~1e-16 inside, so the interval missed its own estimate).
     """
     if trials <= 0:
         return float("nan"), float("nan")
@@ -139,4 +141,6 @@ def wilson_interval(successes: int, trials: int, *, z: float = 1.959963984540054
     den = 1.0 + z2 / trials
     c = (p + z2 / (2 * trials)) / den
     h = z / den * np.sqrt(p * (1 - p) / trials + z2 / (4 * trials * trials))
-    return float(max(0.0, c - h)), float(min(1.0, c + h))
+    lo = 0.0 if successes <= 0 else max(0.0, min(p, c - h))
+    hi = 1.0 if successes >= trials else min(1.0, max(p, c + h))
+    return float(lo), float(hi)

@@ -96,6 +96,16 @@ def test_wilson_interval_equals_statsmodels(k, m):
     assert lo == pytest.approx(ref[0], abs=1e-12) and hi == pytest.approx(ref[1], abs=1e-12)
 
 
+def test_wilson_interval_holds_its_estimate():
+    """lo <= k/m <= hi, with the bounds exactly 0 and 1 at k = 0 and k = m, for m up to 1000 (at m = 60 the upper
+    bound of k = 60 came out 0.9999999999999998, and the power figure's error bar was negative)."""
+    for m in range(1, 1001):
+        for k in {0, 1, m // 2, m - 1, m}:
+            lo, hi = wilson_interval(k, m)
+            assert 0.0 <= lo <= k / m <= hi <= 1.0, (k, m, lo, hi)
+        assert wilson_interval(0, m)[0] == 0.0 and wilson_interval(m, m)[1] == 1.0, m
+
+
 def _trials(y, modes):
     n, k, r = y.shape
     return [{"participant": f"P{i:02d}", "mode": modes[j], "complete": True, "rms_mm": float(y[i, j, t]),
