@@ -38,7 +38,7 @@ from softnash_study.config.targets import coarse_target, hermite_weights, target
 from softnash_study.control.modes import StudyGains, compute_gains
 from softnash_study.errors import InputError
 from softnash_study.servo.kernel import servo_kernel, target_term_kernel
-from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel
+from softnash_study.simulator.kernels import advance_kernel, measure_kernel, participant_chunk_kernel, slide_history
 from softnash_study.simulator.participant import draw_participant, human_gains, prepare_operator_trial, true_plant
 from softnash_study.servo.passivity import MODES, passivity_mode
 from softnash_study.servo.step import ServoStep
@@ -77,7 +77,6 @@ def metrics_kernel(n, gens, noise_scale, servo, c_len, plant, who, L, noise, out
     D, env, target, target_velocity = who.D, who.env, servo.q, servo.qd
     c, F, fault = servo.c, servo.F, servo.fault
     B = xu.shape[0]
-    R = state.shape[0]
     d_max = 0
     for b in range(B):
         d_max = max(d_max, D[b])
@@ -91,13 +90,7 @@ def metrics_kernel(n, gens, noise_scale, servo, c_len, plant, who, L, noise, out
     for k in range(n):
         if k - w_start >= L:
             n_l = min(L, n - k)
-            if k + n_l - base > R:  # slide the window: keep the steps k - max D .. k - 1
-                keep = k - d_max
-                for r in range(d_max):
-                    for b in range(B):
-                        for i in range(6):
-                            state[r, b, i] = state[keep - base + r, b, i]
-                base = keep
+            base = slide_history(state, k, n_l, d_max, base)
             participant_chunk_kernel(k, n_l, who, state, F_ol, hist, base, 0)
             w_start = k
         if k - c_start >= c_len:

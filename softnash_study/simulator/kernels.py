@@ -296,3 +296,18 @@ def _drive(drive_c, b, i0, i1, i, fr, acc, sig, xi):
 def _lag(a, F_vol, c):
     """The neuromuscular lag ``F_vol <- a F_vol + (1 - a) c``."""
     return a * F_vol + (1.0 - a) * c
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def slide_history(state, k, n_l, d_max, base):
+    """A sliding window of history rows (row ``r`` = step ``base + r``) before the chunk of steps ``k .. k+n_l-1``:
+    when the chunk would not fit, the last ``d_max`` steps (the participant's longest look-back) move to the front.
+    Returns the window's new ``base``."""
+    if k + n_l - base <= state.shape[0]:
+        return base
+    keep = k - d_max
+    for r in range(d_max):
+        for b in range(state.shape[1]):
+            for i in range(state.shape[2]):
+                state[r, b, i] = state[keep - base + r, b, i]
+    return keep

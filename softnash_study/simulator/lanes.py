@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from softnash_study.config.targets import target_rows_kernel
-from softnash_study.simulator.kernels import participant_chunk_kernel
+from softnash_study.simulator.kernels import participant_chunk_kernel, slide_history
 
 
 class TargetWindow(NamedTuple):
@@ -85,7 +85,6 @@ def lanes_kernel(n, gens, noise_scale, servo, plant, who, L, path, out):
     state, F_ol, target, target_velocity = plant.state, plant.F_ol, path.q, path.qd
     B = plant.xu.shape[0]
     W = plant.ring.shape[1]
-    R = state.shape[0]
     S = np.zeros(ROWS * LANES)
     _load(S, servo.G_s, servo.G_e, plant.AB, plant.K_co, plant.xu, B)
     ring = np.zeros(W * 3 * LANES)  # slot j, axis i: ring[(3 j + i) LANES + lane]
@@ -99,13 +98,7 @@ def lanes_kernel(n, gens, noise_scale, servo, plant, who, L, path, out):
     for k in range(n):
         if k - w_start >= L:
             n_l = min(L, n - k)
-            if k + n_l - base > R:  # slide the history window: keep the steps k - max D .. k - 1
-                keep = k - d_max
-                for r in range(d_max):
-                    for b in range(B):
-                        for i in range(6):
-                            state[r, b, i] = state[keep - base + r, b, i]
-                base = keep
+            base = slide_history(state, k, n_l, d_max, base)
             steps = np.arange(k, k + n_l)
             for b in range(B):  # the target path of the chunk's steps
                 target_rows_kernel(path.q_c[b], path.dq_c[b], path.factor, path.w, path.centre, path.blend_s,
