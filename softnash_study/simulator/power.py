@@ -220,6 +220,7 @@ def _run_chunks(loaded, seed, todo, out, results, scheduler, workers, progress, 
 
     client, cluster = dask_client(scheduler, workers, command="power")
     futures = []
+    before = done
     try:
         from distributed import as_completed
 
@@ -236,7 +237,9 @@ def _run_chunks(loaded, seed, todo, out, results, scheduler, workers, progress, 
             progress(done)
         return n_workers
     except KeyboardInterrupt:
-        raise SessionInterrupted(f"interrupted: {done} studies are saved in {out}; run the same command again to "
+        # counted from the files: the interrupt may fall between a chunk's write and its count
+        saved = before + sum(len(c) for n, a, b in todo if (c := _load_chunk(_chunk_path(out, n, a), n, a, b)))
+        raise SessionInterrupted(f"interrupted: {saved} studies are saved in {out}; run the same command again to "
                                  "continue") from None
     finally:
         for f in futures:
